@@ -1,0 +1,1 @@
+from .base import Assignment, ArtifactCheck, Exercise, FunctionCheck, Verdict  # noqa: F401

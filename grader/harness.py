@@ -1,0 +1,69 @@
+"""Kernel-side helpers that set up the inputs of student functions.
+
+Runs inside the student's (and the grading) kernel; never imports ``grader.reference``.
+"""
+from __future__ import annotations
+
+import functools
+
+import mujoco
+import numpy as np
+
+from . import model as _model
+
+
+@functools.cache
+def _shared(payload_mass: float, actuation: bool) -> mujoco.MjModel:
+    return _model.load_model(payload_mass=payload_mass, actuation=actuation)
+
+
+def fresh_model(payload_mass: float = 0.0, actuation: bool = False) -> mujoco.MjModel:
+    """A private copy of the Panda model (student code may change options on it)."""
+    import copy
+
+    return copy.copy(_shared(float(payload_mass), bool(actuation)))
+
+
+def unforwarded_data(m: mujoco.MjModel, q, qd=None, seed: int = 7) -> mujoco.MjData:
+    """MjData whose qpos/qvel are (q, q̇) but whose computed quantities describe another state.
+
+    This is what ``d`` looks like after you assign ``d.qpos`` yourself: positions and
+    velocities are new, everything derived from them (xpos, cinert, qfrc_bias, …) is
+    stale. A function that forgets ``mj_forward`` returns values of the decoy state.
+    """
+    d = mujoco.MjData(m)
+    d.qpos[:] = decoy_q(m, seed)
+    d.qvel[:] = 0.3
+    mujoco.mj_forward(m, d)
+    d.qpos[:] = q
+    d.qvel[:] = 0.0 if qd is None else qd
+    return d
+
+
+def forwarded_data(m: mujoco.MjModel, q, qd=None) -> mujoco.MjData:
+    """MjData at (q, q̇) with position and velocity stages computed (as after ``mj_step1``)."""
+    d = mujoco.MjData(m)
+    d.qpos[:] = q
+    d.qvel[:] = 0.0 if qd is None else qd
+    mujoco.mj_fwdPosition(m, d)
+    mujoco.mj_fwdVelocity(m, d)
+    return d
+
+
+def decoy_q(m: mujoco.MjModel, seed: int = 7) -> np.ndarray:
+    """A fixed in-range configuration, far from typical test poses."""
+    rng = np.random.default_rng(seed)
+    lo, hi = m.jnt_range[:, 0], m.jnt_range[:, 1]
+    return lo + (hi - lo) * rng.uniform(0.2, 0.8, size=m.nq)
+
+
+def random_q(rng: np.random.Generator, m: mujoco.MjModel | None = None, margin: float = 0.1) -> list[float]:
+    """A uniformly random in-range configuration (arm and fingers), as a JSON-safe list."""
+    m = m or _shared(0.0, False)
+    lo, hi = m.jnt_range[:, 0], m.jnt_range[:, 1]
+    span = hi - lo
+    return list(map(float, rng.uniform(lo + margin * span, hi - margin * span)))
+
+
+def random_vec(rng: np.random.Generator, n: int, scale: float) -> list[float]:
+    return list(map(float, rng.uniform(-scale, scale, size=n)))

@@ -1,0 +1,345 @@
+"""The reference physics of Day 4 — the one place it lives.
+
+Notebooks (self-checks), the grader and the tests call these functions; none copies them.
+Inside a grading kernel this module is not importable (see ``grader.sandbox``).
+
+Conventions: ``q``, ``qd``, ``qdd`` are full generalized vectors (nq = nv = 9 on the
+Panda: 7 arm hinges, 2 finger slides) unless a name says ``arm``; torques in N·m (N on
+the finger slides), angles in rad, time in s. MuJoCo 4 semantics (FINDINGS):
+``mj_rne`` excludes armature, ``mj_fullM`` includes it; joint damping is a passive
+force, in neither.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from . import manifest
+from .model import load_model
+
+# ---------------------------------------------------------------------------
+# Equation of motion terms
+# ---------------------------------------------------------------------------
+
+
+def state(m: mujoco.MjModel, q, qd=None) -> mujoco.MjData:
+    """A fresh ``MjData`` at (q, q̇) with position and velocity stages computed."""
+    d = mujoco.MjData(m)
+    d.qpos[:] = q
+    d.qvel[:] = 0.0 if qd is None else qd
+    mujoco.mj_fwdPosition(m, d)
+    mujoco.mj_fwdVelocity(m, d)
+    return d
+
+
+def gravity(m: mujoco.MjModel, q) -> np.ndarray:
+    """g(q): generalized gravity force, the bias at q̇ = 0 (N·m), shape (nv,).
+
+    Example: at the seed's Q_HOME, g[:7] ≈ [0, -4.000, -0.644, 22.022, 0.634, 2.278, 0].
+    """
+    return state(m, q).qfrc_bias.copy()
+
+
+def bias(m: mujoco.MjModel, q, qd) -> np.ndarray:
+    """C(q, q̇)q̇ + g(q) = ``qfrc_bias`` = ``mj_rne(flg_acc=0)`` (N·m), shape (nv,)."""
+    return state(m, q, qd).qfrc_bias.copy()
+
+
+def rne(m: mujoco.MjModel, q, qd, qdd) -> np.ndarray:
+    """``mj_rne(flg_acc=1)``: (M − diag(armature)) q̈ + C q̇ + g — armature excluded."""
+    d = state(m, q, qd)
+    d.qacc[:] = qdd
+    out = np.zeros(m.nv)
+    mujoco.mj_rne(m, d, 1, out)
+    return out
+
+
+def mass_matrix(m: mujoco.MjModel, q) -> np.ndarray:
+    """M(q) from ``mj_fullM`` (kg·m² on hinges, kg on slides), armature included, (nv, nv)."""
+    d = state(m, q)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)  # MuJoCo 4 signature; d.qM no longer exists
+    return M
+
+
+def inverse_dynamics(m: mujoco.MjModel, q, qd, qdd) -> np.ndarray:
+    """τ = M(q) q̈ + C(q, q̇) q̇ + g(q), armature included, damping excluded, (nv,).
+
+    Identity (FINDINGS): ``M q̈ + qfrc_bias − mj_rne(flg_acc=1) = armature ⊙ q̈``.
+    """
+    return mass_matrix(m, q) @ np.asarray(qdd, float) + bias(m, q, qd)
+
+
+def mass_matrix_from_rne(m: mujoco.MjModel, q) -> np.ndarray:
+    """M(q) built column by column: M e_i = rne(q, 0, e_i) − g(q), plus armature.
+
+    The unit-vector method of Modern Robotics §8.5; agrees with ``mj_fullM`` to ~1e-14.
+    """
+    g = gravity(m, q)
+    cols = [rne(m, q, np.zeros(m.nv), e) - g for e in np.eye(m.nv)]
+    return np.column_stack(cols) + np.diag(m.dof_armature)
+
+
+def kinetic_energy(m: mujoco.MjModel, q, qd) -> float:
+    """½ q̇ᵀ M(q) q̇ (J); equals ``d.energy[1]`` with the energy flag enabled."""
+    qd = np.asarray(qd, float)
+    return 0.5 * float(qd @ mass_matrix(m, q) @ qd)
+
+
+# ---------------------------------------------------------------------------
+# The gravity-compensation lab
+# ---------------------------------------------------------------------------
+
+
+def gravity_comp_torque(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
+    """Arm torques that cancel the bias at d's *current* state: ``qfrc_bias[:7]``.
+
+    ``d`` must have its position and velocity stages computed for its current qpos and
+    qvel (after ``mj_step1`` or ``mj_forward``) — not the stale values after ``mj_step``.
+    """
+    dof = manifest.model_section()["arm_dof"]
+    return d.qfrc_bias[:dof].copy()
+
+
+@dataclass
+class _Controller:
+    """The controller's own model of the robot: the plant's, or a nominal one."""
+
+    m: mujoco.MjModel
+    d: mujoco.MjData | None  # None: share the plant's data (exact model)
+
+    def bias(self, plant: mujoco.MjData, dof: int) -> np.ndarray:
+        if self.d is None:
+            return plant.qfrc_bias[:dof]
+        self.d.qpos[:] = plant.qpos
+        self.d.qvel[:] = plant.qvel
+        mujoco.mj_fwdPosition(self.m, self.d)
+        mujoco.mj_fwdVelocity(self.m, self.d)
+        return self.d.qfrc_bias[:dof]
+
+
+def run_controller(
+    use_grav_comp: bool,
+    push_force: float | None = None,
+    *,
+    q_home=None,
+    kp=None,
+    kd=None,
+    payload_mass: float = 0.0,
+    duration: float | None = None,
+    timestep: float | None = None,
+    actuation: bool = False,
+    stale_bias: bool = False,
+    gravity_sign: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """PD (+ gravity comp) holding ``q_home`` while the hand is pushed; returns ``(t, err)``.
+
+    τ = Kp (q_home − q) − Kd q̇ [+ qfrc_bias(q, q̇) of the controller's model], applied on
+    ``qfrc_applied`` from the current state (``mj_step1`` → τ → ``mj_step2``). The plant
+    carries ``payload_mass`` kg at the hand; the controller's model never does.
+
+    Returns:
+        t: (n,) s, time at the start of each step (the seed's convention).
+        err: (n, 7) rad, q − q_home after each step.
+
+    Defaults come from ``environment.toml [lab]``. ``actuation=True`` leaves the
+    Menagerie servos on (the seed's bug: both runs then give ~1.0× improvement).
+    ``stale_bias=True`` reproduces the seed's loop: ``qfrc_bias`` read after a plain
+    ``mj_step``, i.e. one step old (a pitfall, kept to diagnose it); ``gravity_sign=-1``
+    subtracts the bias instead (another one).
+    """
+    lab = manifest.lab()
+    q_home = lab.q_home if q_home is None else np.asarray(q_home, float)
+    kp = lab.kp if kp is None else np.asarray(kp, float)
+    kd = lab.kd if kd is None else np.asarray(kd, float)
+    push = lab.push_force if push_force is None else float(push_force)
+    duration = lab.duration if duration is None else float(duration)
+    dt = lab.timestep if timestep is None else float(timestep)
+    dof = q_home.shape[0]
+
+    m = load_model(payload_mass=payload_mass, actuation=actuation)
+    m.opt.timestep = dt
+    d = mujoco.MjData(m)
+    ctrl = _Controller(m, None)
+    if payload_mass:
+        cm = load_model(actuation=actuation)
+        ctrl = _Controller(cm, mujoco.MjData(cm))
+    hand = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, manifest.model_section()["hand_body"])
+    d.qpos[:dof] = q_home
+    mujoco.mj_forward(m, d)
+
+    n = int(round(duration / dt))
+    t = np.arange(n) * dt
+    err = np.zeros((n, dof))
+    t0, t1 = lab.push_window
+    for k in range(n):
+        if not stale_bias:
+            mujoco.mj_step1(m, d)  # position/velocity stages at the current state
+        tau = kp * (q_home - d.qpos[:dof]) - kd * d.qvel[:dof]
+        if use_grav_comp:
+            tau = tau + gravity_sign * ctrl.bias(d, dof)
+        d.qfrc_applied[:dof] = tau
+        d.xfrc_applied[hand, :3] = (push, 0.0, 0.0) if t0 <= t[k] < t1 else (0.0, 0.0, 0.0)
+        if stale_bias:
+            mujoco.mj_step(m, d)
+        else:
+            mujoco.mj_step2(m, d)
+        err[k] = d.qpos[:dof] - q_home
+    return t, err
+
+
+def steady_state_error(t, err, window=None, joints=None) -> float:
+    """Mean |e| (rad) over ``t > window[0]`` (and ≤ window[1]) on the graded joints.
+
+    Defaults: ``[lab] steady_window`` = [4, 5] s and ``error_joints`` = joints 2 and 4.
+    """
+    lab = manifest.lab()
+    lo, hi = lab.steady_window if window is None else window
+    joints = list(lab.error_joints if joints is None else joints)
+    t = np.asarray(t)
+    mask = (t > lo) & (t <= hi)
+    return float(np.mean(np.abs(np.asarray(err)[mask][:, joints])))
+
+
+@dataclass(frozen=True)
+class LabResult:
+    t: np.ndarray
+    err_no_gc: np.ndarray
+    err_gc: np.ndarray
+    mean_no_gc: float
+    mean_gc: float
+
+    @property
+    def improvement(self) -> float:
+        return self.mean_no_gc / max(self.mean_gc, 1e-12)
+
+
+def compare(**kwargs) -> LabResult:
+    """Both lab runs with the same keyword arguments, and their steady-state errors."""
+    t, e0 = run_controller(False, **kwargs)
+    _, e1 = run_controller(True, **kwargs)
+    return LabResult(t, e0, e1, steady_state_error(t, e0), steady_state_error(t, e1))
+
+
+# ---------------------------------------------------------------------------
+# Computed torque (the side quest)
+# ---------------------------------------------------------------------------
+
+
+def desired(t: float, q_home=None, amplitude=None, frequency=None):
+    """q_des, q̇_des, q̈_des at time t: q_home + A sin(2π f t) on every arm joint."""
+    ct = manifest.computed_torque()
+    q_home = manifest.lab().q_home if q_home is None else np.asarray(q_home, float)
+    a = ct.amplitude if amplitude is None else amplitude
+    w = 2 * np.pi * (ct.frequency if frequency is None else frequency)
+    s, c = np.sin(w * t), np.cos(w * t)
+    one = np.ones_like(q_home)
+    return q_home + a * s * one, a * w * c * one, -a * w * w * s * one
+
+
+def computed_torque(m, d, q_des, qd_des, qdd_des, kp, kd, damping_comp: bool = True) -> np.ndarray:
+    """τ = M(q) q̈_des + C(q, q̇) q̇ + g(q) + Kp e + Kd ė [+ damping ⊙ q̇] (arm, N·m).
+
+    e = q_des − q. Needs d's position and velocity stages at the current state (after
+    ``mj_step1``). Joint damping is a passive force MuJoCo adds on its own; without
+    cancelling it, computed torque is barely better than PD + gravity comp (FINDINGS).
+    """
+    dof = len(q_des)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    e = q_des - d.qpos[:dof]
+    ed = qd_des - d.qvel[:dof]
+    tau = M[:dof, :dof] @ np.asarray(qdd_des) + d.qfrc_bias[:dof] + kp * e + kd * ed
+    if damping_comp:
+        tau = tau + m.dof_damping[:dof] * d.qvel[:dof]
+    return tau
+
+
+def pd_gravity(m, d, q_des, qd_des, kp, kd) -> np.ndarray:
+    """τ = Kp e + Kd ė + qfrc_bias (arm): PD + gravity comp tracking a moving target."""
+    dof = len(q_des)
+    return kp * (q_des - d.qpos[:dof]) + kd * (qd_des - d.qvel[:dof]) + d.qfrc_bias[:dof]
+
+
+@dataclass(frozen=True)
+class TrackingResult:
+    t: np.ndarray        # (n,) s
+    err: np.ndarray      # (n, 7) rad, q − q_des after each step
+    tau: np.ndarray      # (n, 7) N·m commanded (before any clipping)
+
+    def rms(self, after: float = 0.0) -> float:
+        """RMS tracking error (rad) over all arm joints for t ≥ ``after``."""
+        return float(np.sqrt(np.mean(self.err[self.t >= after] ** 2)))
+
+    def peak_torque_ratio(self, limit=None) -> float:
+        """max |τ_i| / limit_i — above 1 means the command exceeds the Panda's limits."""
+        lim = manifest.computed_torque().torque_limit if limit is None else np.asarray(limit)
+        return float(np.max(np.abs(self.tau) / lim))
+
+
+def run_tracking(
+    controller: str = "ct",
+    *,
+    damping_comp: bool = True,
+    kp=None,
+    kd=None,
+    duration: float | None = None,
+    start_on_trajectory: bool = False,
+    clip_torque: bool = False,
+    payload_mass: float = 0.0,
+    mass_scale: float = 1.0,
+) -> TrackingResult:
+    """Track q_des(t) = Q_HOME + A sin(2π f t) with ``"ct"`` (computed torque) or ``"pdg"``.
+
+    The controller's model is the nominal Panda with every link mass and inertia scaled by
+    ``mass_scale``; the plant carries ``payload_mass`` kg at the hand. ``clip_torque``
+    saturates τ at the Menagerie force ranges, which ``qfrc_applied`` does not enforce.
+    """
+    lab, ct = manifest.lab(), manifest.computed_torque()
+    kp = lab.kp if kp is None else np.asarray(kp, float)
+    kd = lab.kd if kd is None else np.asarray(kd, float)
+    duration = ct.duration if duration is None else float(duration)
+    dof = lab.q_home.shape[0]
+
+    m = load_model(payload_mass=payload_mass)
+    m.opt.timestep = lab.timestep
+    d = mujoco.MjData(m)
+    exact = payload_mass == 0.0 and mass_scale == 1.0
+    cm = m if exact else load_model()
+    if mass_scale != 1.0:
+        cm.body_mass[:] *= mass_scale
+        cm.body_inertia[:] *= mass_scale
+    cd = d if exact else mujoco.MjData(cm)
+
+    q0, qd0, _ = desired(0.0)
+    d.qpos[:dof] = q0
+    d.qvel[:dof] = qd0 if start_on_trajectory else 0.0
+    mujoco.mj_forward(m, d)
+
+    n = int(round(duration / lab.timestep))
+    t = np.arange(n) * lab.timestep
+    err = np.zeros((n, dof))
+    taus = np.zeros((n, dof))
+    for k in range(n):
+        mujoco.mj_step1(m, d)
+        if not exact:
+            cd.qpos[:] = d.qpos
+            cd.qvel[:] = d.qvel
+            mujoco.mj_fwdPosition(cm, cd)
+            mujoco.mj_fwdVelocity(cm, cd)
+        qdes, qddes, qdddes = desired(t[k])
+        if controller == "ct":
+            tau = computed_torque(cm, cd, qdes, qddes, qdddes, kp, kd, damping_comp)
+        elif controller == "pdg":
+            tau = pd_gravity(cm, cd, qdes, qddes, kp, kd)
+        else:
+            raise ValueError(f"controller must be 'ct' or 'pdg', not {controller!r}")
+        taus[k] = tau
+        if clip_torque:
+            tau = np.clip(tau, -ct.torque_limit, ct.torque_limit)
+        d.qfrc_applied[:dof] = tau
+        mujoco.mj_step2(m, d)
+        err[k] = d.qpos[:dof] - desired(t[k] + lab.timestep)[0]
+    return TrackingResult(t, err, taus)

@@ -1,0 +1,92 @@
+"""Instant feedback inside a notebook: ``check("rne_bias", bias_forces)``.
+
+Runs the grader's own check (``grader.checks``) at the student's function: the default
+case and a few seeded others, each compared with the reference physics. While grading
+(``DAY4_GRADING=1`` in the kernel) self-checks are skipped: the grader recomputes
+everything itself at hidden inputs.
+"""
+from __future__ import annotations
+
+import os
+import time
+from typing import Callable
+
+import numpy as np
+
+from .checks import registry
+from .checks.base import FunctionCheck, ResultError, Verdict
+
+GRADING_ENV = "DAY4_GRADING"
+
+
+def grading() -> bool:
+    return os.environ.get(GRADING_ENV) == "1"
+
+
+def not_implemented_message(name: str) -> str:
+    return f"⏳ {name} is not implemented yet — fill it in where it says TODO, then re-run this cell."
+
+
+def run(check: FunctionCheck, fn: Callable, seed: int = 0) -> list[Verdict]:
+    """Evaluate ``check`` at ``fn`` on the self-check cases (seeded, not hidden)."""
+    verdicts = []
+    for case in check.cases(np.random.default_rng(seed), False):
+        try:
+            got = check.call(fn, case)
+        except NotImplementedError:
+            return [Verdict(False, not_implemented_message(f"`{check.function}`"))]
+        except ResultError as exc:
+            verdicts.append(Verdict(False, f"{check.function} returned the wrong kind of value: {exc}"))
+            continue
+        except Exception as exc:  # the student's bug, reported, never re-raised
+            verdicts.append(Verdict(False, f"{check.function} raised {type(exc).__name__}: {exc}"))
+            continue
+        verdicts.append(check.compare(case, check.expect(case), got))
+    return verdicts
+
+
+def check(check_id: str, fn: Callable) -> bool:
+    """Print a ✓/✗ report for one exercise; return whether every case passed."""
+    chk = registry.find(check_id)
+    if not isinstance(chk, FunctionCheck):
+        raise KeyError(f"{check_id!r} is not a function check")
+    if grading():
+        print(f"· {check_id}: self-check skipped while grading")
+        return False
+    start = time.perf_counter()
+    verdicts = run(chk, fn)
+    ok = all(v.passed for v in verdicts)
+    n_ok = sum(v.passed for v in verdicts)
+    took = time.perf_counter() - start
+    if len(verdicts) == 1 and verdicts[0].message.startswith("⏳"):
+        print(verdicts[0].message)
+        return False
+    head = "✓" if ok else "✗"
+    print(f"{head} {check_id} — {chk.title}: {n_ok}/{len(verdicts)} cases pass ({took:.1f} s)")
+    for i, v in enumerate(verdicts):
+        if not v.passed:
+            print(f"   case {i}: {v.message}")
+            break  # the first failure says enough; fix it and re-run
+    return ok
+
+
+def _short_not_implemented(shell, etype, value, tb, tb_offset=None):
+    """One line instead of a traceback when a cell uses an unfinished exercise."""
+    name = str(value).strip("`") or "an exercise this cell needs"
+    msg = not_implemented_message(f"`{name}`")
+    print(msg)
+    return [msg]
+
+
+def install_not_implemented_hook() -> None:
+    """In IPython, show NotImplementedError as one clear line (cells that depend on it too)."""
+    try:
+        from IPython import get_ipython
+    except ImportError:
+        return
+    ip = get_ipython()
+    if ip is not None:
+        ip.set_custom_exc((NotImplementedError,), _short_not_implemented)
+
+
+install_not_implemented_hook()
