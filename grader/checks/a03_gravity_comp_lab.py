@@ -274,22 +274,54 @@ CHECKS = (
                   depends=("pd_torque", "gravity_comp_torque")),
     FunctionCheck("steady_error", "steady-state error over the graded window", 1,
                   "steady_state_error", _ss_cases, _ss_call, _ss_expect, _ss_compare),
+    # Thresholds on the student's own default runs (case 0), measured with the reference's
+    # statistic (stat_<name> below), bounds from environment.toml [thresholds].
     ArtifactCheck("threshold_gc", "with gravity comp, steady-state |e| ≤ 0.01 rad", 1,
-                  "threshold", {"from": "run_gc", "stat": "steady", "max": "gc_steady_max"}),
+                  "threshold", {"from": "run_gc", "case": 0, "stat": "steady",
+                                "max": "gc_steady_max"}),
     ArtifactCheck("threshold_nogc", "without gravity comp, the arm sags (≥ threshold)", 1,
-                  "threshold", {"from": "run_nogc", "stat": "steady", "min": "nogc_steady_min"}),
+                  "threshold", {"from": "run_nogc", "case": 0, "stat": "steady",
+                                "min": "nogc_steady_min"}),
     ArtifactCheck("threshold_payload", "with an unmodeled payload, gravity comp still helps", 1,
-                  "improvement", {"from": "run_payload", "num_case": 1, "den_case": 0,
-                                  "min": "payload_improvement_min"}),
+                  "ratio", {"from": "run_payload", "num_case": 1, "den_case": 0,
+                            "stat": "steady", "min": "payload_improvement_min"}),
+    # The figure's plotted data, captured at savefig: each gid's y data must equal the
+    # transform of column `column` of output `output` of the reference result of `check`
+    # case `case`; x data equals output 0 (t).
     ArtifactCheck("figure", "figures/day4_tracking_error.png shows the four series", 2,
-                  "tracking_figure", {"file": FIGURE}),
+                  "figure", {"file": FIGURE, "x_output": 0, "series": {
+                      f"j{j + 1}_{tag}": {"check": chk, "case": 0, "output": 1, "column": j,
+                                          "transform": "abs"}
+                      for j in (1, 3) for tag, chk in (("nogc", "run_nogc"), ("gc", "run_gc"))}}),
+    # metrics.csv rows; `value` names a recompute_<name>() function of this module.
     ArtifactCheck("metrics", "metrics.csv holds the lab's rows with recomputed values", 2,
-                  "metrics", {"rows": {
+                  "metrics", {"n_steps": 2500, "rows": {
                       "day4_gc_pd": {"experiment": "grav_comp_vs_no", "controller": "pd_grav",
                                      "metric": "improvement_x", "value": "improvement"},
                       "day4_gc_pd_payload": {"experiment": "grav_comp_payload",
                                              "controller": "pd_grav", "metric": "improvement_x",
                                              "value": "payload_improvement"}}}),
 )
+
+
+def stat_steady(result) -> float:
+    """Steady-state |e| (rad) of a run_controller result, by the reference definition."""
+    from .. import reference as R
+
+    return R.steady_state_error(result[0], result[1])
+
+
+def recompute_improvement() -> float:
+    """The lab's improvement_x at the manifest defaults (exact model)."""
+    from .. import reference as R
+
+    return R.compare().improvement
+
+
+def recompute_payload_improvement() -> float:
+    """improvement_x with the manifest's unmodeled payload on the plant."""
+    from .. import reference as R
+
+    return R.compare(payload_mass=manifest.lab().payload_mass).improvement
 
 ASSIGNMENT = Assignment(NAME, "Gravity-compensation lab", EXERCISES, CHECKS)
