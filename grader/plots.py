@@ -45,7 +45,8 @@ def plot_tracking_error(
         ax, az = axes[row]
         for err, style, tag in ((err_no_gc, NO_GC, "nogc"), (err_gc, GC, "gc")):
             e = np.asarray(err)[:, j]
-            line, = ax.plot(t, np.maximum(np.abs(e), FLOOR), lw=1.6, **style)
+            line, = ax.plot(t, np.maximum(np.abs(e), FLOOR), lw=1.6, color=style["color"],
+                            label=f"joint {j + 1} · {style['label']}")
             line.set_gid(f"j{j + 1}_{tag}")
             az.plot(t[zoom], 1e3 * (e[zoom] - e[k0]), lw=1.6, **style)
         for a in (ax, az):
@@ -55,9 +56,64 @@ def plot_tracking_error(
         ax.set_ylim(FLOOR / 3, 1.0)
         ax.set_ylabel(f"joint {j + 1}  |q − q_home| (rad)")
         az.set_ylabel(f"joint {j + 1}  change from pre-push (mrad)")
-    axes[0, 0].legend(loc="lower right", fontsize=9)
+    for ax in axes[:, 0]:
+        ax.legend(loc="lower right", fontsize=9)
     axes[0, 1].set_title("zoom on the push", fontsize=10)
     axes[0, 0].set_title("whole run, log scale", fontsize=10)
+    axes[-1, 0].set_xlabel("time (s)")
+    axes[-1, 1].set_xlabel("time (s)")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=120)
+    return fig
+
+
+CT = dict(color="C2", label="computed torque")
+PDG = dict(color="C0", label="PD + gravity comp")
+
+
+def plot_computed_torque(
+    t: np.ndarray,
+    err_ct: np.ndarray,
+    err_pdg: np.ndarray,
+    *,
+    joints: tuple[int, ...] = (1, 3),
+    settle_time: float = 2.0,
+    title: str = "",
+    path: str | Path | None = None,
+) -> matplotlib.figure.Figure:
+    """The side-quest figure: tracking error of joints 2 and 4, computed torque vs PD + G.
+
+    Left column: the signed error q − q_des (rad) on a linear axis — PD + gravity comp lags
+    the sine by a steady oscillation; computed torque only has the start transient.
+    Right column: |q − q_des| on a log axis, where the two steady states (about two decades
+    apart) can both be read; the dotted line marks ``settle_time``, where the RMS window starts.
+    Series gids: ``j2_ct``, ``j2_pdg``, ``j4_ct``, ``j4_pdg`` (the linear, untransformed lines).
+    """
+    t = np.asarray(t)
+    fig, axes = plt.subplots(len(joints), 2, figsize=(11, 3.2 * len(joints)), sharex=True,
+                             squeeze=False)
+    for row, j in enumerate(joints):
+        ax, al = axes[row]
+        for err, style, tag in ((err_pdg, PDG, "pdg"), (err_ct, CT, "ct")):
+            e = np.asarray(err)[:, j]
+            line, = ax.plot(t, e, lw=1.4, **style)
+            line.set_gid(f"j{j + 1}_{tag}")
+            al.plot(t, np.maximum(np.abs(e), FLOOR), lw=1.0, **style)
+        for a in (ax, al):
+            a.axvline(settle_time, color="0.4", ls=":", lw=1.2)
+            a.grid(alpha=0.3, which="both")
+        ax.axhline(0.0, color="0.3", lw=0.6)
+        al.set_yscale("log")
+        al.set_ylim(1e-7, 0.2)
+        ax.set_ylabel(f"joint {j + 1}  q − q_des (rad)")
+        al.set_ylabel(f"joint {j + 1}  |q − q_des| (rad)")
+    for ax in axes[:, 0]:
+        ax.legend(loc="lower right", fontsize=9)
+    axes[0, 0].set_title("signed error, linear", fontsize=10)
+    axes[0, 1].set_title(f"|error|, log scale (dotted: t = {settle_time:g} s)", fontsize=10)
     axes[-1, 0].set_xlabel("time (s)")
     axes[-1, 1].set_xlabel("time (s)")
     if title:

@@ -109,12 +109,13 @@ class _Controller:
 
     m: mujoco.MjModel
     d: mujoco.MjData | None  # None: share the plant's data (exact model)
+    gravity_only: bool = False  # compensate g(q) alone (q̇ = 0), not the whole bias
 
     def bias(self, plant: mujoco.MjData, dof: int) -> np.ndarray:
         if self.d is None:
             return plant.qfrc_bias[:dof]
         self.d.qpos[:] = plant.qpos
-        self.d.qvel[:] = plant.qvel
+        self.d.qvel[:] = 0.0 if self.gravity_only else plant.qvel
         mujoco.mj_fwdPosition(self.m, self.d)
         mujoco.mj_fwdVelocity(self.m, self.d)
         return self.d.qfrc_bias[:dof]
@@ -133,6 +134,7 @@ def run_controller(
     actuation: bool = False,
     stale_bias: bool = False,
     gravity_sign: float = 1.0,
+    compensation: str = "bias",
 ) -> tuple[np.ndarray, np.ndarray]:
     """PD (+ gravity comp) holding ``q_home`` while the hand is pushed; returns ``(t, err)``.
 
@@ -148,7 +150,8 @@ def run_controller(
     Menagerie servos on (the seed's bug: both runs then give ~1.0× improvement).
     ``stale_bias=True`` reproduces the seed's loop: ``qfrc_bias`` read after a plain
     ``mj_step``, i.e. one step old (a pitfall, kept to diagnose it); ``gravity_sign=-1``
-    subtracts the bias instead (another one).
+    subtracts the bias instead (another one). ``compensation="gravity"`` compensates g(q)
+    alone — a legitimate variant that differs from ``"bias"`` by the small C(q, q̇)q̇ term.
     """
     lab = manifest.lab()
     q_home = lab.q_home if q_home is None else np.asarray(q_home, float)
@@ -162,10 +165,12 @@ def run_controller(
     m = load_model(payload_mass=payload_mass, actuation=actuation)
     m.opt.timestep = dt
     d = mujoco.MjData(m)
+    if compensation not in ("bias", "gravity"):
+        raise ValueError(f"compensation must be 'bias' or 'gravity', not {compensation!r}")
     ctrl = _Controller(m, None)
-    if payload_mass:
+    if payload_mass or compensation == "gravity":
         cm = load_model(actuation=actuation)
-        ctrl = _Controller(cm, mujoco.MjData(cm))
+        ctrl = _Controller(cm, mujoco.MjData(cm), gravity_only=compensation == "gravity")
     hand = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, manifest.model_section()["hand_body"])
     d.qpos[:dof] = q_home
     mujoco.mj_forward(m, d)
@@ -290,12 +295,18 @@ def run_tracking(
     clip_torque: bool = False,
     payload_mass: float = 0.0,
     mass_scale: float = 1.0,
+    stale_state: bool = False,
+    scale_inertia: bool = True,
 ) -> TrackingResult:
     """Track q_des(t) = Q_HOME + A sin(2π f t) with ``"ct"`` (computed torque) or ``"pdg"``.
 
     The controller's model is the nominal Panda with every link mass and inertia scaled by
     ``mass_scale``; the plant carries ``payload_mass`` kg at the hand. ``clip_torque``
     saturates τ at the Menagerie force ranges, which ``qfrc_applied`` does not enforce.
+
+    Pitfalls kept to diagnose them: ``stale_state=True`` computes τ after a plain
+    ``mj_step`` (M and ``qfrc_bias`` one step old when the controller shares the plant's
+    data); ``scale_inertia=False`` scales only ``body_mass``, not ``body_inertia``.
     """
     lab, ct = manifest.lab(), manifest.computed_torque()
     kp = lab.kp if kp is None else np.asarray(kp, float)
@@ -310,7 +321,8 @@ def run_tracking(
     cm = m if exact else load_model()
     if mass_scale != 1.0:
         cm.body_mass[:] *= mass_scale
-        cm.body_inertia[:] *= mass_scale
+        if scale_inertia:
+            cm.body_inertia[:] *= mass_scale
     cd = d if exact else mujoco.MjData(cm)
 
     q0, qd0, _ = desired(0.0)
@@ -323,7 +335,8 @@ def run_tracking(
     err = np.zeros((n, dof))
     taus = np.zeros((n, dof))
     for k in range(n):
-        mujoco.mj_step1(m, d)
+        if not stale_state:
+            mujoco.mj_step1(m, d)  # position/velocity stages at the current state
         if not exact:
             cd.qpos[:] = d.qpos
             cd.qvel[:] = d.qvel
@@ -340,6 +353,9 @@ def run_tracking(
         if clip_torque:
             tau = np.clip(tau, -ct.torque_limit, ct.torque_limit)
         d.qfrc_applied[:dof] = tau
-        mujoco.mj_step2(m, d)
+        if stale_state:
+            mujoco.mj_step(m, d)
+        else:
+            mujoco.mj_step2(m, d)
         err[k] = d.qpos[:dof] - desired(t[k] + lab.timestep)[0]
     return TrackingResult(t, err, taus)

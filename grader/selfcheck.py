@@ -45,8 +45,34 @@ def run(check: FunctionCheck, fn: Callable, seed: int = 0) -> list[Verdict]:
     return verdicts
 
 
-def check(check_id: str, fn: Callable) -> bool:
-    """Print a ✓/✗ report for one exercise; return whether every case passed."""
+class CheckOutcome:
+    """What :func:`check` returns: truthy when every case passed; displays nothing.
+
+    A self-check cell's last expression is the ``check(...)`` call, so its value would be
+    echoed as ``True``/``False`` under the report; this object keeps the output to the report.
+    """
+
+    __slots__ = ("check_id", "passed")
+
+    def __init__(self, check_id: str, passed: bool) -> None:
+        self.check_id, self.passed = check_id, passed
+
+    def __bool__(self) -> bool:
+        return self.passed
+
+    def __repr__(self) -> str:
+        return f"CheckOutcome({self.check_id!r}, passed={self.passed})"
+
+    def _ipython_display_(self) -> None:  # the printed report already said it
+        pass
+
+
+def check(check_id: str, fn: Callable) -> CheckOutcome:
+    """Print a ✓/✗ report for one exercise; the result is truthy when every case passed."""
+    return CheckOutcome(check_id, _check(check_id, fn))
+
+
+def _check(check_id: str, fn: Callable) -> bool:
     chk = registry.find(check_id)
     if not isinstance(chk, FunctionCheck):
         raise KeyError(f"{check_id!r} is not a function check")

@@ -35,11 +35,13 @@ EXERCISES = (
     Exercise(
         "run_controller",
         "run_controller(use_grav_comp: bool, push_force: float = 1.0, *, q_home=Q_HOME, "
-        "kp=KP, kd=KD, payload_mass: float = 0.0, duration: float = 5.0) -> (t, err)",
+        "kp=KP, kd=KD, payload_mass: float = 0.0, duration: float = 5.0, "
+        "actuation: bool = False) -> (t, err)",
         "Simulate the lab: hold q_home with PD (+ gravity comp) while a push_force N push "
         "along world x acts on the hand for t ∈ [2, 3) s; the plant carries payload_mass kg "
         "that the controller does not know. t: (n,) s at the start of each step; err: (n, 7) "
-        "rad, q − q_home after each step; n = duration / 0.002.",
+        "rad, q − q_home after each step; n = duration / 0.002. actuation=True keeps the "
+        "Menagerie servos on (only to reproduce the seed's bug).",
     ),
     Exercise(
         "steady_state_error",
@@ -208,6 +210,13 @@ def _run_compare(case: Case, exp, got) -> Verdict:
     )
     v = compare_arrays(case, e_ref, e, what=f"error trajectory {gc} gravity comp", unit="rad",
                        rtol=0.0, atol=atol, diagnoses=diagnoses)
+    if not v.passed and case["use_grav_comp"] and e.shape == e_ref.shape:
+        # Accepted variant: compensating g(q) alone differs by the C(q, q̇)q̇ term only.
+        g_only = R.run_controller(True, compensation="gravity", **kw)[1]
+        if np.all(np.isfinite(e)) and np.max(np.abs(e - g_only)) <= traj_tolerance(g_only):
+            return Verdict(True, f"error trajectory {gc} gravity comp matches the reference for "
+                                 f"gravity-only compensation g(q) (accepted; qfrc_bias also "
+                                 f"cancels C(q, q̇)q̇)")
     return v
 
 

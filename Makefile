@@ -1,0 +1,74 @@
+# Day 4 — Lagrangian dynamics, the mass matrix, gravity compensation.
+# Every command runs the tools in .venv/bin directly: nothing needs activating.
+#   make lab     build .venv (first time only), run the lab script, grade the lab notebook
+#   make test    unit tests, then the solution notebooks under nbval
+# `make help` lists all targets.
+
+SHELL := /bin/bash
+# Any Python satisfying [python] requires in environment.toml (make PYTHON=python3.12 ...).
+PYTHON ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+# Written by tools/bootstrap.py: the hash of the inputs that decide the venv's contents.
+STAMP := $(VENV)/.day4-bootstrap
+SOLUTIONS := $(sort $(wildcard solutions/[0-9][0-9]_*.ipynb))
+
+.DEFAULT_GOAL := help
+.PHONY: help venv lab test notebook release execute bench lock clean distclean
+
+help:
+	@echo "make lab        run src/day4_grav_comp.py, then grade solutions/03_gravity_comp_lab.ipynb"
+	@echo "make test       pytest tests/, then nbval on solutions/ (outputs go to a temp dir)"
+	@echo "make notebook   jupyter lab in notebooks/ (the student notebooks)"
+	@echo "make release    regenerate notebooks/ and src/day4_grav_comp.py from solutions/"
+	@echo "make execute    re-execute solutions/*.ipynb in place, storing their outputs"
+	@echo "make bench      grading overhead benchmark"
+	@echo "make venv       create/update .venv from environment.toml (automatic for the above)"
+	@echo "make lock       rewrite the [lock] table of environment.toml from .venv"
+	@echo "make clean      remove caches and build debris; make distclean also removes .venv"
+
+venv: $(STAMP)
+
+# A file target: cheap when nothing changed (bootstrap also skips pip on an unchanged hash).
+$(STAMP): environment.toml pyproject.toml tools/bootstrap.py
+	$(PYTHON) tools/bootstrap.py
+
+lab: $(STAMP)
+	MPLBACKEND=Agg $(VPY) src/day4_grav_comp.py
+	$(VPY) -m grader solutions/03_gravity_comp_lab.ipynb
+
+# The nbval run writes its figures and metrics into a fresh temp dir (DAY4_OUTPUT_DIR), so
+# the working tree is untouched; -p no:cacheprovider keeps .pytest_cache out of solutions/.
+test: $(STAMP)
+	$(VPY) -m pytest -q tests
+ifeq ($(SOLUTIONS),)
+	@echo "make test: no solutions/NN_*.ipynb yet — nbval step skipped"
+else
+	@out=$$(mktemp -d "$${TMPDIR:-/tmp}/day4-nbval.XXXXXX") && trap 'rm -rf "$$out"' EXIT && \
+	  echo "DAY4_OUTPUT_DIR=$$out MPLBACKEND=Agg $(VPY) -m pytest -q --nbval-lax --nbval-current-env -p no:cacheprovider solutions/" && \
+	  DAY4_OUTPUT_DIR="$$out" MPLBACKEND=Agg PYTHONPATH="$(CURDIR)" \
+	  $(VPY) -m pytest -q --nbval-lax --nbval-current-env -p no:cacheprovider solutions/
+endif
+
+notebook: $(STAMP)
+	$(VENV)/bin/jupyter lab notebooks/
+
+release: $(STAMP)
+	$(VPY) -m grader.release
+
+# Kernel cwd = solutions/, PYTHONPATH = the repo, MPLBACKEND=Agg (see grader/release.py execute()).
+execute: $(STAMP)
+	$(VPY) -m grader.release --execute
+
+bench: $(STAMP)
+	$(VPY) bench/grading_overhead.py
+
+lock: $(STAMP)
+	$(PYTHON) tools/bootstrap.py lock
+
+clean:
+	find . -path ./$(VENV) -prune -o -type d \( -name __pycache__ -o -name .ipynb_checkpoints \) -print0 | xargs -0r rm -rf
+	rm -rf .pytest_cache build *.egg-info
+
+distclean: clean
+	rm -rf $(VENV)

@@ -1,0 +1,225 @@
+"""``python -m grader SUBMISSION... [--json FILE] [--html DIR] [--gradebook FILE] [-j N]``
+
+SUBMISSION is a notebook, a folder of notebooks, or a folder of student folders. The
+student id is the student folder's name; a bare notebook's student is its parent folder
+when the file is named after its assignment (``alice/03_gravity_comp_lab.ipynb``), else its
+stem (``alice.ipynb``).
+
+Exit status: 0 when every graded check of every submission passes, 1 when any fails
+(including a notebook that cannot be read or names no known assignment), 2 only for a
+usage error or a bug of the grader itself.
+"""
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import multiprocessing
+import os
+import sys
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+SKIP_DIRS = {"figures", "metrics", "__pycache__", ".ipynb_checkpoints"}
+
+
+class UsageError(Exception):
+    pass
+
+
+@dataclass(frozen=True)
+class Submission:
+    notebook: Path
+    student: str
+
+
+def _known_assignments() -> set[str]:
+    from .checks import registry
+
+    return set(registry.assignments())
+
+
+def _notebooks_in(folder: Path) -> list[Path]:
+    out = []
+    for p in sorted(folder.rglob("*.ipynb")):
+        rel = p.relative_to(folder).parts
+        if any(part.startswith(".") or part in SKIP_DIRS for part in rel[:-1]) or rel[-1].startswith("."):
+            continue
+        out.append(p)
+    return out
+
+
+def _student_of(nb: Path, known: set[str]) -> str:
+    return nb.parent.name if nb.stem in known else nb.stem
+
+
+def discover(paths: list[str]) -> tuple[list[Submission], list[Submission]]:
+    """(submissions to grade, student folders without any notebook)."""
+    known = _known_assignments()
+    subs: list[Submission] = []
+    empty: list[Submission] = []
+    for arg in paths:
+        p = Path(arg)
+        if not p.exists():
+            raise UsageError(f"{arg}: no such file or folder")
+        if p.is_file():
+            if p.suffix != ".ipynb":
+                raise UsageError(f"{arg}: not a notebook (.ipynb)")
+            subs.append(Submission(p.resolve(), _student_of(p.resolve(), known)))
+            continue
+        p = p.resolve()
+        direct = sorted(x for x in p.glob("*.ipynb") if not x.name.startswith("."))
+        for nb in direct:
+            subs.append(Submission(nb, _student_of(nb, known)))
+        folders = sorted(x for x in p.iterdir() if x.is_dir() and not x.name.startswith(".")
+                         and x.name not in SKIP_DIRS)
+        found_any = bool(direct)
+        student_folders = []
+        for f in folders:
+            nbs = _notebooks_in(f)
+            student_folders.append((f, nbs))
+            found_any = found_any or bool(nbs)
+        if not found_any:
+            raise UsageError(f"{arg}: no notebooks in this folder or its student folders")
+        if not direct:  # a folder of student folders: an empty one is a missing submission
+            for f, nbs in student_folders:
+                if not nbs:
+                    empty.append(Submission(f, f.name))
+        for f, nbs in student_folders:
+            for nb in nbs:
+                subs.append(Submission(nb, f.name))
+    seen, unique = set(), []
+    for s in subs:
+        if s.notebook not in seen:
+            seen.add(s.notebook)
+            unique.append(s)
+    return unique, empty
+
+
+def _missing_report(sub: Submission):
+    from .grade import CheckResult, SubmissionReport
+
+    return SubmissionReport(notebook=str(sub.notebook), student=sub.student, assignment="",
+                            checks=[CheckResult("submission", "a notebook was submitted", False, 0.0,
+                                                0.0, "no notebook (.ipynb) in this student folder")],
+                            errors=["no notebook (.ipynb) in this student folder"])
+
+
+def _grade_one(args):
+    notebook, student, options = args
+    from .grade import grade_notebook
+
+    return grade_notebook(notebook, student, options)
+
+
+def _worker_init() -> None:
+    os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m grader",
+        description="Grade Day 4 notebooks: execute headlessly in a sandboxed kernel, call the "
+                    "student's functions at hidden inputs, check the figure and metrics.csv.")
+    p.add_argument("submissions", nargs="+", metavar="SUBMISSION",
+                   help="a notebook, a folder of notebooks, or a folder of student folders")
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the full results as JSON")
+    p.add_argument("--html", type=Path, metavar="DIR", help="write one feedback page per submission")
+    p.add_argument("--gradebook", type=Path, metavar="FILE",
+                   help="CSV: a row per student, a column per check (default with --html and "
+                        "several submissions: DIR/gradebook.csv)")
+    p.add_argument("-j", "--jobs", type=int, default=1, metavar="N",
+                   help="grade N submissions in parallel (each in its own process and kernel)")
+    p.add_argument("--seed", type=int, help="override the per-submission hidden-case seed")
+    p.add_argument("--quiet", "-q", action="store_true", help="one summary line per submission")
+    p.add_argument("--cell-timeout", type=float, metavar="S", help="override [grading] cell_timeout")
+    p.add_argument("--timeout", type=float, metavar="S", help="override [grading] total_timeout")
+    p.add_argument("--probe-timeout", type=float, metavar="S", help="override [grading] probe_timeout")
+    p.add_argument("--keep", action="store_true", help="keep each submission's temporary folder")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.jobs < 1:
+        parser.error("-j must be at least 1")
+    for name in ("cell_timeout", "timeout", "probe_timeout"):
+        v = getattr(args, name)
+        if v is not None and v <= 0:
+            parser.error(f"--{name.replace('_', '-')} must be positive")
+    try:
+        subs, empty = discover(args.submissions)
+    except UsageError as exc:
+        parser.error(str(exc))
+
+    from . import report as rep
+    from .execute import Limits
+    from .grade import Options
+
+    limits = Limits.from_manifest()
+    if args.cell_timeout:
+        limits = replace(limits, cell_timeout=args.cell_timeout)
+    if args.timeout:
+        limits = replace(limits, total_timeout=args.timeout)
+    if args.probe_timeout:
+        limits = replace(limits, probe_timeout=args.probe_timeout)
+    options = Options(limits=limits, seed=args.seed, keep=args.keep, keep_figures=args.html is not None)
+
+    work = [(s.notebook, s.student, options) for s in subs]
+    reports = [_missing_report(s) for s in empty]
+    show_progress = len(work) > 1 and not args.quiet and sys.stderr.isatty()
+    try:
+        reports += _run(work, args.jobs, show_progress)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 2
+    reports.sort(key=lambda r: (r.student, r.notebook))
+
+    rep.print_reports(reports, quiet=args.quiet)
+    if args.json:
+        rep.write_json(reports, args.json)
+    if args.html:
+        rep.write_html(reports, args.html)
+    gradebook = args.gradebook
+    if gradebook is None and args.html and len(reports) > 1:
+        gradebook = args.html / "gradebook.csv"
+    if gradebook:
+        rep.write_gradebook(reports, gradebook)
+    if any(r.grader_error for r in reports):
+        return 2
+    return 0 if reports and all(r.passed for r in reports) else 1
+
+
+def _run(work: list, jobs: int, progress: bool) -> list:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.console import Console
+
+    bar = Progress(TextColumn("grading"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                   TextColumn("{task.description}"), console=Console(stderr=True), disable=not progress,
+                   transient=True)
+    out = []
+    with bar:
+        task = bar.add_task("", total=len(work))
+        if jobs == 1 or len(work) <= 1:
+            for item in work:
+                bar.update(task, description=f"{item[1]}")
+                out.append(_grade_one(item))
+                bar.advance(task)
+            return out
+        ctx = multiprocessing.get_context("spawn")   # no fork of a process with threads
+        with concurrent.futures.ProcessPoolExecutor(min(jobs, len(work)), mp_context=ctx,
+                                                    initializer=_worker_init) as pool:
+            futures = {pool.submit(_grade_one, item): item for item in work}
+            for fut in concurrent.futures.as_completed(futures):
+                item = futures[fut]
+                try:
+                    out.append(fut.result())
+                except Exception as exc:  # a worker crash is the grader's problem
+                    from .grade import SubmissionReport
+
+                    out.append(SubmissionReport(notebook=str(item[0]), student=item[1], assignment="",
+                                                grader_error=f"worker failed: {type(exc).__name__}: {exc}",
+                                                errors=[f"grader worker failed: {exc}"]))
+                bar.update(task, description=f"{item[1]}")
+                bar.advance(task)
+    return out

@@ -1,0 +1,260 @@
+"""Reports of a grading run: terminal tables, JSON, HTML feedback pages, a gradebook CSV.
+
+Every string that came from a submission (student id, notebook path, messages quoting
+the student's errors) is escaped: Jinja2 autoescaping in HTML, a leading ``'`` for CSV
+cells that a spreadsheet would run as a formula.
+"""
+from __future__ import annotations
+
+import csv
+import html
+import io
+import json
+import re
+from pathlib import Path
+from typing import Iterable
+
+from .grade import SubmissionReport
+
+TEMPLATES = Path(__file__).resolve().parent / "templates"
+
+
+# ---------------------------------------------------------------------------
+# Terminal
+# ---------------------------------------------------------------------------
+
+
+def _console(quiet: bool = False, file=None):
+    from rich.console import Console
+
+    return Console(file=file, highlight=False, soft_wrap=False, quiet=False)
+
+
+def print_reports(reports: list[SubmissionReport], *, quiet: bool = False, file=None) -> None:
+    """A table per submission (check, points, message), then a one-line summary each."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    con = _console(file=file)
+    if not quiet:
+        for r in reports:
+            t = Table(title=escape(f"{r.student} · {r.assignment} · {Path(r.notebook).name}"),
+                      title_justify="left", show_lines=False, expand=False)
+            t.add_column("", width=1, no_wrap=True)
+            t.add_column("check", no_wrap=True)
+            t.add_column("points", justify="right", no_wrap=True)
+            t.add_column("message", overflow="fold")
+            for c in r.checks:
+                mark = "[green]✓[/]" if c.passed else "[red]✗[/]"
+                t.add_row(mark, escape(c.id), f"{c.points:g}/{c.max_points:g}", escape(c.message))
+            con.print(t)
+            for e in r.errors[:8]:
+                con.print(f"  [yellow]![/] {escape(e.splitlines()[0] if e else e)}")
+            if len(r.errors) > 8:
+                con.print(f"  [yellow]![/] … {len(r.errors) - 8} more (see --json/--html)")
+            if r.grader_error:
+                con.print(f"  [bold red]grader error:[/] {escape(r.grader_error)}")
+    for r in reports:
+        state = ("[bold red]GRADER ERROR[/]" if r.grader_error else
+                 "[green]pass[/]" if r.passed else "[red]fail[/]")
+        con.print(f"{state}  {escape(r.student)} · {escape(r.assignment)}: "
+                  f"{r.score:g}/{r.max_score:g}  ({r.duration_s:.1f} s)")
+
+
+# ---------------------------------------------------------------------------
+# JSON
+# ---------------------------------------------------------------------------
+
+
+def to_json(reports: list[SubmissionReport]) -> dict:
+    return {"submissions": [r.to_json() for r in reports]}
+
+
+def write_json(reports: list[SubmissionReport], path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(to_json(reports), indent=1, ensure_ascii=False), encoding="utf-8")
+
+
+# ---------------------------------------------------------------------------
+# Gradebook
+# ---------------------------------------------------------------------------
+
+
+def _csv_safe(s: str) -> str:
+    return "'" + s if s[:1] in ("=", "+", "-", "@", "\t", "\r") else s
+
+
+def gradebook_rows(reports: Iterable[SubmissionReport]) -> tuple[list[str], list[list[str]]]:
+    """Header and rows: one row per student, one column per check (points), totals."""
+    reports = list(reports)
+    columns: list[tuple[str, str]] = []
+    for r in sorted(reports, key=lambda r: r.assignment):
+        for c in r.checks:
+            if c.max_points > 0 and (r.assignment, c.id) not in columns:
+                columns.append((r.assignment, c.id))
+    columns.sort(key=lambda ac: ac[0])  # stable: check order within an assignment kept
+    students = sorted({r.student for r in reports})
+    header = ["student"] + [f"{a}:{cid}" for a, cid in columns] + ["total", "max", "flags"]
+    rows = []
+    for s in students:
+        mine = [r for r in reports if r.student == s]
+        points = {(r.assignment, c.id): c.points for r in mine for c in r.checks}
+        total = sum(r.score for r in mine)
+        maxi = sum(r.max_score for r in mine)
+        flags = []
+        for r in mine:
+            if r.grader_error:
+                flags.append(f"{r.assignment}: grader error")
+            for c in r.checks:
+                if c.max_points == 0 and not c.passed:
+                    flags.append(f"{r.assignment}: {c.id}")
+        row = [_csv_safe(s)] + [f"{points[k]:g}" if k in points else "" for k in columns]
+        row += [f"{total:g}", f"{maxi:g}", _csv_safe("; ".join(flags))]
+        rows.append(row)
+    return header, rows
+
+
+def write_gradebook(reports: list[SubmissionReport], path: Path) -> None:
+    header, rows = gradebook_rows(reports)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(rows)
+    path.write_text(buf.getvalue(), encoding="utf-8")
+
+
+# ---------------------------------------------------------------------------
+# HTML
+# ---------------------------------------------------------------------------
+
+
+def _slug(s: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", s).strip("._") or "x"
+
+
+_reference_png_cache: dict[str, bytes] = {}
+
+
+def reference_figure(report: SubmissionReport, check_id: str) -> bytes | None:
+    """The reference version of a figure check's plot, as PNG bytes (rendered here)."""
+    import numpy as np
+
+    from . import artifacts, grade
+    from .checks import registry
+    from .checks.base import FunctionCheck
+
+    try:
+        a = registry.get(report.assignment)
+    except KeyError:
+        return None
+    chk = next((c for c in a.checks if c.id == check_id), None)
+    if chk is None or report.seed is None:
+        return None
+    series = chk.params["series"]
+    needed = {}
+    for s in series.values():
+        fc = a.check(s["check"])
+        assert isinstance(fc, FunctionCheck)
+        case = fc.cases(grade.check_rng(report.seed, fc.id), True)[int(s["case"])]
+        needed[(fc.id, int(s["case"]))] = (fc, case)
+    key = json.dumps({f"{k[0]}:{k[1]}": v[1] for k, v in needed.items()}, sort_keys=True)
+    if key in _reference_png_cache:
+        return _reference_png_cache[key]
+    results = {k: grade._expect(fc, case) for k, (fc, case) in needed.items()}
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = None
+    try:
+        from . import plots
+
+        nogc = [s for g, s in series.items() if g.endswith("_nogc")]
+        gc = [s for g, s in series.items() if g.endswith("_gc") and not g.endswith("_nogc")]
+        if hasattr(plots, "plot_tracking_error") and nogc and gc:
+            r0 = results[(nogc[0]["check"], int(nogc[0]["case"]))]
+            r1 = results[(gc[0]["check"], int(gc[0]["case"]))]
+            joints = tuple(sorted({int(s["column"]) for s in series.values()}))
+            fig = plots.plot_tracking_error(r0[0], r0[1], r1[1], joints=joints, title="reference")
+    except Exception:
+        fig = None
+    if fig is None:  # generic: each series as specified
+        fig, ax = plt.subplots(figsize=(8, 4))
+        tf = {"abs": np.abs, "raw": lambda v: v}
+        for gid, s in series.items():
+            r = results[(s["check"], int(s["case"]))]
+            y = np.asarray(r[int(s["output"])])
+            if s.get("column") is not None:
+                y = y[:, int(s["column"])]
+            ax.plot(r[int(chk.params.get("x_output", 0))], tf[s.get("transform", "raw")](y), label=gid)
+        ax.set_yscale("log")
+        ax.legend()
+        ax.set_title("reference")
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=80)
+    plt.close(fig)
+    _reference_png_cache[key] = buf.getvalue()
+    return _reference_png_cache[key]
+
+
+def _figure_checks(assignment: str) -> list:
+    from .checks import registry
+    from .checks.base import ArtifactCheck
+
+    try:
+        a = registry.get(assignment)
+    except KeyError:
+        return []
+    return [c for c in a.checks if isinstance(c, ArtifactCheck) and c.kind == "figure"]
+
+
+def _env():
+    import jinja2
+
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
+                              autoescape=jinja2.select_autoescape(["html", "j2"], default=True),
+                              trim_blocks=True, lstrip_blocks=True)
+
+
+def write_html(reports: list[SubmissionReport], folder: Path) -> list[Path]:
+    """One page per submission (+ index.html); returns the pages written."""
+    folder.mkdir(parents=True, exist_ok=True)
+    env = _env()
+    page_t, index_t = env.get_template("submission.html.j2"), env.get_template("index.html.j2")
+    pages, entries, used = [], [], set()
+    for r in reports:
+        base = _slug(f"{r.student}-{r.assignment}")
+        slug, n = base, 1
+        while slug in used:
+            n += 1
+            slug = f"{base}-{n}"
+        used.add(slug)
+        figures = []
+        for chk in _figure_checks(r.assignment):
+            data = r.figures.get(chk.id)
+            name = chk.params["file"]
+            student_name = ref_name = None
+            if data:
+                student_name = f"{slug}-{_slug(name)}"
+                (folder / student_name).write_bytes(data)
+            try:
+                ref = reference_figure(r, chk.id)
+            except Exception:  # the page is still useful without it
+                ref = None
+            if ref:
+                ref_name = f"{slug}-reference-{_slug(name)}"
+                (folder / ref_name).write_bytes(ref)
+            figures.append({"name": name, "student": student_name, "reference": ref_name})
+        page = folder / f"{slug}.html"
+        page.write_text(page_t.render(r=r, figures=figures), encoding="utf-8")
+        pages.append(page)
+        entries.append({"r": r, "href": page.name})
+    (folder / "index.html").write_text(index_t.render(entries=entries), encoding="utf-8")
+    return pages
+
+
+def escape(s: str) -> str:  # for callers that build HTML by hand
+    return html.escape(s, quote=True)

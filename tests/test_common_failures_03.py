@@ -1,0 +1,80 @@
+"""Each Common failure that 03_gravity_comp_lab lists, reproduced: symptom under the mistake,
+gone under the fix."""
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from grader import manifest, model
+from grader import reference as R
+from grader.checks import a03_gravity_comp_lab as A
+
+
+@pytest.fixture(scope="module")
+def exact():
+    return R.compare()
+
+
+def test_servos_left_on_give_no_improvement(exact):
+    servos = R.compare(actuation=True)
+    # FINDINGS: the seed verbatim prints "Improvement: 1.0x" (0.2066 vs 0.2093 rad, all 7 joints)
+    assert 0.8 < servos.improvement < 1.2
+    assert exact.improvement > 1e3          # the fix: servos off
+
+
+def test_seed_verbatim_numbers_with_servos_on():
+    t, e0 = R.run_controller(False, actuation=True, stale_bias=True)
+    _, e1 = R.run_controller(True, actuation=True, stale_bias=True)
+    all7 = lambda e: float(np.mean(np.abs(e[t > 4.0])))
+    assert all7(e0) == pytest.approx(0.2066, abs=5e-4)
+    assert all7(e1) == pytest.approx(0.2093, abs=5e-4)
+    assert all7(e0) / all7(e1) == pytest.approx(1.0, abs=0.05)   # prints "Improvement: 1.0x"
+
+
+def test_stale_bias_fails_the_trajectory_check_but_not_the_threshold(exact):
+    kw = dict(push_force=1.0)
+    t, stale = R.run_controller(True, stale_bias=True, **kw)
+    tol = A.traj_tolerance(exact.err_gc)
+    assert np.max(np.abs(stale - exact.err_gc)) > 2 * tol          # the grader sees it
+    assert R.steady_state_error(t, stale) < manifest.thresholds()["gc_steady_max"]  # the threshold does not
+
+
+def test_gravity_only_compensation_is_within_tolerance(exact):
+    """The legitimate variant τ = PD + g(q) (no C q̇) passes the trajectory check."""
+    lab = manifest.lab()
+    m = model.load_model()
+    d = mujoco.MjData(m)
+    hand = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hand")
+    d.qpos[:7] = lab.q_home
+    mujoco.mj_forward(m, d)
+    err = np.zeros_like(exact.err_gc)
+    for k, tk in enumerate(exact.t):
+        mujoco.mj_step1(m, d)
+        g = R.gravity(m, d.qpos)[:7]
+        d.qfrc_applied[:7] = lab.kp * (lab.q_home - d.qpos[:7]) - lab.kd * d.qvel[:7] + g
+        d.xfrc_applied[hand, :3] = (1.0, 0, 0) if 2.0 <= tk < 3.0 else 0.0
+        mujoco.mj_step2(m, d)
+        err[k] = d.qpos[:7] - lab.q_home
+    assert np.max(np.abs(err - exact.err_gc)) < A.traj_tolerance(exact.err_gc)
+
+
+def test_flipped_gravity_sign_collapses_the_arm(exact):
+    t, e = R.run_controller(True, gravity_sign=-1.0, duration=2.0)
+    worst = np.nanmax(np.abs(e)) if np.isfinite(e).any() else np.inf
+    assert worst > 0.1                      # radians of error, not microradians
+    assert np.max(np.abs(exact.err_gc)) < 2e-3
+
+
+def test_hand_body_exists_for_the_push():
+    m = model.load_model()
+    assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hand") > 0
+    assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "gripper") == -1  # a wrong name gives -1
+
+
+def test_push_is_visible_only_as_milliradians(exact):
+    t, e = exact.t, exact.err_no_gc[:, [1, 3]]
+    pre = e[np.searchsorted(t, 2.0) - 1]
+    dev = np.max(np.abs(e[(t >= 2.0) & (t < 3.5)] - pre))
+    assert 1e-4 < dev < 5e-3                 # ~1 mrad against a ~0.15 rad sag
+    assert np.max(np.abs(e)) > 0.1
