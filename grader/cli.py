@@ -134,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cell-timeout", type=float, metavar="S", help="override [grading] cell_timeout")
     p.add_argument("--timeout", type=float, metavar="S", help="override [grading] total_timeout")
     p.add_argument("--probe-timeout", type=float, metavar="S", help="override [grading] probe_timeout")
+    p.add_argument("--interrupt-grace", type=float, metavar="S",
+                   help="seconds a kernel gets to answer after a timeout interrupt before it is "
+                        "killed and restarted (default 5)")
     p.add_argument("--keep", action="store_true", help="keep each submission's temporary folder")
     return p
 
@@ -143,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error("-j must be at least 1")
-    for name in ("cell_timeout", "timeout", "probe_timeout"):
+    for name in ("cell_timeout", "timeout", "probe_timeout", "interrupt_grace"):
         v = getattr(args, name)
         if v is not None and v <= 0:
             parser.error(f"--{name.replace('_', '-')} must be positive")
@@ -163,6 +166,8 @@ def main(argv: list[str] | None = None) -> int:
         limits = replace(limits, total_timeout=args.timeout)
     if args.probe_timeout:
         limits = replace(limits, probe_timeout=args.probe_timeout)
+    if args.interrupt_grace:
+        limits = replace(limits, grace_s=args.interrupt_grace)
     options = Options(limits=limits, seed=args.seed, keep=args.keep, keep_figures=args.html is not None)
 
     work = [(s.notebook, s.student, options) for s in subs]

@@ -39,7 +39,6 @@ from . import sandbox
 KERNEL_NAME = "python3"
 REPO_ROOT = Path(__file__).resolve().parent.parent     # where `grader` is importable from
 KERNEL_ARGS = ["--HistoryManager.enabled=False", "--InteractiveShell.colors=nocolor"]
-GRACE_S = 5.0          # after an interrupt, how long the kernel has to answer again
 SECRET_ENV = ("DAY4_SEED_SALT",)   # never visible to student code
 
 
@@ -54,6 +53,7 @@ class Limits:
     startup_timeout: float = 60.0
     max_restarts: int = 2
     readonly_fs: bool = True
+    grace_s: float = 5.0          # after an interrupt, how long the kernel has to answer
 
     @classmethod
     def from_manifest(cls) -> "Limits":
@@ -343,7 +343,7 @@ class _Runner:
             await self.km.interrupt_kernel()
         except Exception:
             return False
-        return await self.ping(min(GRACE_S, max(self.remaining(), 0.5)))
+        return await self.ping(min(self.limits.grace_s, max(self.remaining(), 0.5)))
 
     async def replay(self, cells: list[int]) -> bool:
         """Re-run ``cells`` (minus the fatal ones) in a fresh kernel; False if impossible."""

@@ -562,6 +562,29 @@ def _grade(path: Path, report: SubmissionReport, opts: Options) -> None:
             shutil.rmtree(root, ignore_errors=True)
 
 
+_public_cache: dict[str, frozenset[str]] = {}
+
+
+def public_cases(c: FunctionCheck) -> frozenset[str]:
+    """JSON of the cases the notebook's self-check uses (``rng(0)``, not hidden)."""
+    if c.id not in _public_cache:
+        out = set()
+        for case in c.cases(np.random.default_rng(0), False):
+            j = json.dumps(case, sort_keys=True)
+            if len(j) <= _CACHE_MAX_KEY:
+                out.add(j)
+        _public_cache[c.id] = frozenset(out)
+    return _public_cache[c.id]
+
+
+def _is_public(c: FunctionCheck, case: dict) -> bool:
+    pub = public_cases(c)
+    if not pub:
+        return False
+    j = json.dumps(case, sort_keys=True)
+    return len(j) <= _CACHE_MAX_KEY and j in pub
+
+
 def _function_verdict(c: FunctionCheck, cases, expected, results, errors, missing, problem,
                       tainted: dict[str, dict]) -> CheckResult:
     def fail(msg: str) -> CheckResult:
@@ -578,9 +601,11 @@ def _function_verdict(c: FunctionCheck, cases, expected, results, errors, missin
         return fail(f"{c.function}: {problem}")
     n = len(cases)
     last = ""
+    public = [_is_public(c, case) for case in cases]
     for i in range(n):
-        label = f"case {i + 1}/{n}" + (" (the default inputs)" if i == 0 else " (hidden inputs: "
-                                                                              f"{_case_summary(cases[i])})")
+        summary = _case_summary(cases[i])
+        label = f"case {i + 1}/{n}" + (" (the self-check's inputs)" if public[i] else
+                                       f" (hidden inputs{': ' + summary if summary else ''})")
         if i in errors:
             why = errors[i]
             if why == "not implemented yet":
@@ -600,5 +625,6 @@ def _function_verdict(c: FunctionCheck, cases, expected, results, errors, missin
             passed = f" ({i} of {n} cases passed before it)" if i else ""
             return fail(f"{label}: {v.message}{passed}")
         last = v.message
+    hidden = n - sum(public)
     return CheckResult(c.id, c.title, True, float(c.points), float(c.points),
-                       f"{n}/{n} cases pass, {n - 1} of them hidden — {last}")
+                       f"{n}/{n} cases pass ({hidden} hidden) — {last}")

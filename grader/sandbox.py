@@ -449,8 +449,23 @@ def scan_reference_use(sources: list[tuple[int, str]]) -> list[dict]:
             tree = None
         parsed.append((idx, tree, src))
 
-    def node_hits(top, aliases: set[str]) -> list:
+    def locals_of(top) -> set[str]:
+        """Names local to a top-level def (parameters, assignments): they shadow globals."""
+        if not isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            return set()
+        a = top.args
+        names = {x.arg for x in a.posonlyargs + a.args + a.kwonlyargs}
+        names |= {x.arg for x in (a.vararg, a.kwarg) if x is not None}
+        declared = {n for g in ast.walk(top) if isinstance(g, (ast.Global, ast.Nonlocal)) for n in g.names}
+        for n in ast.walk(top):
+            if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store):
+                names.add(n.id)
+        return names - declared
+
+    def node_hits(top, mod_aliases: set[str], fn_taint: set[str]) -> list:
         """(node, what) for every reference use inside the top-level statement ``top``."""
+        local = locals_of(top)
+        is_def = isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
         docstrings = {id(n.value) for n in ast.walk(top)
                       if isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant)}
         call_strings = set()
@@ -474,8 +489,11 @@ def scan_reference_use(sources: list[tuple[int, str]]) -> list[dict]:
             elif isinstance(node, ast.Attribute) and node.attr == "reference" and \
                     text_of(node.value).split(".")[-1] == "grader":
                 what = text_of(node)
-            elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Load) and node.id in aliases:
-                what = node.id
+            elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Load) and node.id not in local:
+                if node.id in mod_aliases:
+                    what = node.id
+                elif is_def and node.id in fn_taint and node.id != getattr(top, "name", None):
+                    what = f"{node.id}(), which uses it"
             elif isinstance(node, ast.Constant) and isinstance(node.value, str) and \
                     id(node) not in docstrings and id(node) in call_strings and \
                     (BLOCKED in node.value or path_re.search(node.value)):
@@ -485,28 +503,34 @@ def scan_reference_use(sources: list[tuple[int, str]]) -> list[dict]:
         return out
 
     def bound_names(top) -> set[str]:
-        if isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
-            return {top.name}
         names = set()
         for n in ast.walk(top):
             if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store):
                 names.add(n.id)
             elif isinstance(n, ast.alias):
                 names.add(n.asname or n.name.split(".")[0])
-            elif isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
-                names.add(n.name)
         return names
 
-    aliases: set[str] = set()
+    # Fixed point: names bound at cell level from a reference use hold the reference too
+    # (`_spec = ...("grader.reference")`, `R = module_from_spec(_spec)`); functions using
+    # any of them are tainted, and so are functions calling a tainted function.
+    mod_aliases: set[str] = set()
+    fn_taint: set[str] = set()
     changed = True
-    while changed:  # fixed point: names bound from a reference use are references too
+    while changed:
         changed = False
         for _, tree, _ in parsed:
             for top in tree.body if tree is not None else ():
-                if node_hits(top, aliases):
-                    new = bound_names(top) - aliases - {"grader"}
+                if not node_hits(top, mod_aliases, fn_taint):
+                    continue
+                if isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                    if top.name not in fn_taint:
+                        fn_taint.add(top.name)
+                        changed = True
+                else:
+                    new = bound_names(top) - mod_aliases - {"grader"}
                     if new:
-                        aliases |= new
+                        mod_aliases |= new
                         changed = True
 
     hits: list[dict] = []
@@ -519,7 +543,7 @@ def scan_reference_use(sources: list[tuple[int, str]]) -> list[dict]:
             continue
         for top in tree.body:
             fname = top.name if isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) else None
-            for node, what in node_hits(top, aliases):
+            for node, what in node_hits(top, mod_aliases, fn_taint):
                 hits.append({"cell": idx, "line": getattr(node, "lineno", 0), "what": what,
                              "function": fname})
     seen, out = set(), []

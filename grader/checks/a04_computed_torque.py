@@ -362,13 +362,21 @@ def _track_compare(case: Case, exp, got) -> Verdict:
                        rtol=0.0, atol=traj_tolerance(e_ref),
                        diagnoses=_err_diagnoses(case, t_ref, e_ref))
     if not v.passed:
-        return v
+        return _where(v, t_ref, e_ref, e)
     vt = compare_arrays(case, tau_ref, tau, what=f"commanded torque, {label}", unit="N·m",
                         rtol=0.0, atol=traj_tolerance(tau_ref),
                         diagnoses=_tau_diagnoses(case, tau_ref))
     if not vt.passed:
-        return vt
+        return _where(vt, t_ref, tau_ref, tau)
     return Verdict(True, f"{v.message}; {vt.message}")
+
+
+def _where(v: Verdict, t: np.ndarray, ref: np.ndarray, got: np.ndarray) -> Verdict:
+    """Add where the largest difference is: the array previews show only the first samples."""
+    if ref.shape != got.shape or not np.all(np.isfinite(got)):
+        return v
+    k, j = np.unravel_index(int(np.argmax(np.abs(got - ref))), ref.shape)
+    return Verdict(False, f"{v.message} Largest difference at t = {t[k]:.3f} s, joint {j + 1}.")
 
 
 CHECKS = (
