@@ -166,12 +166,15 @@ def read_notebook(path: Path) -> tuple[nbformat.NotebookNode, str]:
                             f"and save again") from None
     if not isinstance(data, dict) or not isinstance(data.get("cells"), list):
         raise NotebookError(f"{path.name} is JSON but not a notebook (no list of cells)")
-    try:
-        nb = nbformat.reads(text, as_version=4)
-    except Exception as exc:
-        raise NotebookError(f"{path.name} is not a valid notebook ({type(exc).__name__}: {exc})") from None
+    if int(data.get("nbformat", 4) or 4) < 4:  # an old format: let nbformat convert it
+        try:
+            data = json.loads(nbformat.writes(nbformat.reads(text, as_version=4)))
+        except Exception as exc:
+            raise NotebookError(f"{path.name} is an old notebook format nbformat cannot convert "
+                                f"({type(exc).__name__}: {exc})") from None
+    # Rebuilt cell by cell rather than validated: a cell missing a key is still gradable.
     cells = []
-    for c in nb.cells:
+    for c in data["cells"]:
         if not isinstance(c, dict):
             continue
         src = c.get("source", "")
@@ -185,9 +188,8 @@ def read_notebook(path: Path) -> tuple[nbformat.NotebookNode, str]:
             cells.append(nbformat.v4.new_markdown_cell(str(src), metadata=meta))
         else:
             cells.append(nbformat.v4.new_raw_cell(str(src), metadata=meta))
-    nb.cells = cells
-    if not isinstance(nb.get("metadata"), dict):
-        nb.metadata = nbformat.NotebookNode()
+    meta = data.get("metadata") if isinstance(data.get("metadata"), dict) else {}
+    nb = nbformat.v4.new_notebook(cells=cells, metadata=meta)
     return nb, text
 
 

@@ -104,15 +104,31 @@ def _short_not_implemented(shell, etype, value, tb, tb_offset=None):
     return [msg]
 
 
+def _short_name_error(shell, etype, value, tb, tb_offset=None):
+    """A later cell whose input an unfinished exercise never produced: one line, not a traceback."""
+    name = getattr(value, "name", None) or str(value)
+    msg = (f"⏳ `{name}` is not defined — a cell above that computes it did not finish "
+           f"(an exercise it needs not implemented yet?). Fix that cell, then run from there.")
+    print(msg)
+    return [msg]
+
+
+def _short(shell, etype, value, tb, tb_offset=None):
+    if issubclass(etype, NotImplementedError):
+        return _short_not_implemented(shell, etype, value, tb, tb_offset)
+    return _short_name_error(shell, etype, value, tb, tb_offset)
+
+
 def install_not_implemented_hook() -> None:
-    """In IPython, show NotImplementedError as one clear line (cells that depend on it too)."""
+    """In IPython, show NotImplementedError (and the NameErrors it causes in later cells) as
+    one clear line each instead of a traceback."""
     try:
         from IPython import get_ipython
     except ImportError:
         return
     ip = get_ipython()
-    if ip is not None:
-        ip.set_custom_exc((NotImplementedError,), _short_not_implemented)
+    if ip is not None and not grading():  # the grader wants the real errors, per cell
+        ip.set_custom_exc((NotImplementedError, NameError), _short)
 
 
 install_not_implemented_hook()

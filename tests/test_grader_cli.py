@@ -1,0 +1,94 @@
+"""``python -m grader`` end to end: exit codes, JSON, HTML, gradebook, parallel grading, and
+the course's own solution and student notebooks."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.fixtures import lab03
+
+pytestmark = pytest.mark.slow
+REPO = Path(__file__).resolve().parent.parent
+FAST = ["--cell-timeout", "60", "--probe-timeout", "60", "--timeout", "300"]
+
+
+def grader(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    pp = os.environ.get("PYTHONPATH")
+    env = {**os.environ, "PYTHONPATH": str(REPO) + (os.pathsep + pp if pp else "")}
+    return subprocess.run([sys.executable, "-m", "grader", *args], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_correct_notebook_exits_0(tmp_path):
+    nb = lab03.write(lab03.notebook(), tmp_path / "alice")
+    proc = grader(str(nb), *FAST)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "18/18" in proc.stdout and "alice" in proc.stdout
+
+
+def test_malformed_notebook_exits_1_without_a_kernel(tmp_path):
+    p = tmp_path / "bob" / lab03.NOTEBOOK
+    p.parent.mkdir()
+    p.write_text("{ not json")
+    proc = grader(str(p), "--json", str(tmp_path / "r.json"))
+    assert proc.returncode == 1, proc.stderr
+    r = json.loads((tmp_path / "r.json").read_text())["submissions"][0]
+    assert r["score"] == 0 and r["grader_error"] is None
+
+
+def test_batch_in_parallel_with_html_and_gradebook(tmp_path):
+    subs = tmp_path / "subs"
+    lab03.write(lab03.notebook(), subs / "alice")
+    lab03.write(lab03.release(lab03.notebook()), subs / "bob")
+    (subs / "carol").mkdir()                     # submitted nothing
+    html = tmp_path / "html"
+    proc = grader(str(subs), "-j", "2", "--json", str(tmp_path / "r.json"), "--html", str(html), *FAST)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    reports = {r["student"]: r for r in json.loads((tmp_path / "r.json").read_text())["submissions"]}
+    assert reports["alice"]["score"] == reports["alice"]["max_score"] == 18
+    assert reports["bob"]["score"] == 0 and reports["bob"]["grader_error"] is None
+    assert reports["carol"]["checks"][0]["id"] == "submission"
+    assert reports["alice"]["seed"] != reports["bob"]["seed"]
+    pages = sorted(p.name for p in html.glob("*.html"))
+    assert "index.html" in pages and len(pages) == 4
+    alice_page = (html / "alice-03_gravity_comp_lab.html").read_text()
+    slug = "alice-03_gravity_comp_lab"
+    assert f"{slug}-reference-day4_tracking_error.png" in alice_page
+    assert f"{slug}-day4_tracking_error.png" in alice_page
+    assert (html / f"{slug}-day4_tracking_error.png").stat().st_size > 1000
+    assert (html / f"{slug}-reference-day4_tracking_error.png").stat().st_size > 1000
+    with open(html / "gradebook.csv") as f:
+        rows = {r["student"]: r for r in csv.DictReader(f)}
+    assert rows["alice"]["total"] == "18" and rows["bob"]["total"] == "0"
+    assert rows["alice"]["03_gravity_comp_lab:run_gc"] == "3"
+
+
+SOLUTION = REPO / "solutions" / "03_gravity_comp_lab.ipynb"
+RELEASE = REPO / "notebooks" / "03_gravity_comp_lab.ipynb"
+
+
+@pytest.mark.skipif(not SOLUTION.is_file(), reason="solutions/03_gravity_comp_lab.ipynb not written yet")
+def test_the_solution_notebook_scores_full_marks():
+    from grader.grade import grade_notebook
+
+    before = SOLUTION.read_bytes()
+    r = grade_notebook(SOLUTION, "solutions")
+    assert r.grader_error is None, r.errors
+    assert r.passed and r.score == r.max_score, [(c.id, c.message) for c in r.checks if not c.passed]
+    assert SOLUTION.read_bytes() == before
+
+
+@pytest.mark.skipif(not RELEASE.is_file(), reason="notebooks/03_gravity_comp_lab.ipynb not released yet")
+def test_the_student_release_scores_zero_without_grader_error():
+    from grader.grade import grade_notebook
+
+    r = grade_notebook(RELEASE, "student")
+    assert r.grader_error is None, r.errors
+    function_checks = [c for c in r.checks if c.id in ("gc_torque", "pd_torque", "steady_error")]
+    assert r.score == 0 and all("not implemented yet" in c.message for c in function_checks)
