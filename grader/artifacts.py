@@ -36,7 +36,7 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
@@ -175,20 +175,25 @@ def _ratio(chk: ArtifactCheck, ctx: Context) -> Verdict:
 _TRANSFORMS: dict[str, Callable[[np.ndarray], np.ndarray]] = {"abs": np.abs, "raw": lambda a: a}
 
 
-def reference_series(chk: ArtifactCheck, ctx: Context) -> tuple[np.ndarray | None, dict[str, np.ndarray]]:
-    """The x data and each gid's y data the figure must show (reference results)."""
+def reference_series(chk: ArtifactCheck, ctx: Context):
+    """The x data, each gid's y data the figure must show, and each gid's tolerance.
+
+    The tolerance comes from the whole reference output the series is a column of (as the
+    function check computes it), so a trajectory that passes its check passes the figure.
+    """
     p = chk.params
     x = None
-    ys = {}
+    ys, tols = {}, {}
     for gid, s in p["series"].items():
         ref = ctx.expected[s["check"]][int(s["case"])]
         out = np.asarray(ref[int(s["output"])], float)
         col = s.get("column")
         y = out[:, int(col)] if col is not None else out
         ys[gid] = _TRANSFORMS[s.get("transform", "raw")](y)
+        tols[gid] = _tolerance(ctx, out)
         if x is None:
             x = np.asarray(ref[int(p.get("x_output", 0))], float)
-    return x, ys
+    return x, ys, tols
 
 
 def _tolerance(ctx: Context, reference: np.ndarray) -> float:
@@ -246,7 +251,7 @@ def _figure(chk: ArtifactCheck, ctx: Context) -> Verdict:
         for line in (ax.get("lines") or []) if isinstance(ax, dict) else []:
             if isinstance(line, dict) and isinstance(line.get("gid"), str):
                 lines.setdefault(line["gid"], {**line, "yscale": ax.get("yscale")})
-    x_ref, ys = reference_series(chk, ctx)
+    x_ref, ys, tols = reference_series(chk, ctx)
     problems, scales = [], set()
     for gid, y_ref in ys.items():
         line = lines.get(gid)
@@ -268,7 +273,7 @@ def _figure(chk: ArtifactCheck, ctx: Context) -> Verdict:
         if not np.allclose(x, x_ref, rtol=0, atol=1e-9):
             problems.append(f"series {gid}: x is not t of the reference run")
             continue
-        tol = _tolerance(ctx, y_ref)
+        tol = tols[gid]
         if not np.all(np.isfinite(y)):
             problems.append(f"series {gid}: y contains NaN or inf")
             continue

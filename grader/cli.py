@@ -137,6 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--interrupt-grace", type=float, metavar="S",
                    help="seconds a kernel gets to answer after a timeout interrupt before it is "
                         "killed and restarted (default 5)")
+    p.add_argument("--no-fs-sandbox", action="store_true",
+                   help="do not make the file system read-only for the kernel (writes outside the "
+                        "grading folder are then only detected, not blocked)")
     p.add_argument("--keep", action="store_true", help="keep each submission's temporary folder")
     return p
 
@@ -168,6 +171,8 @@ def main(argv: list[str] | None = None) -> int:
         limits = replace(limits, probe_timeout=args.probe_timeout)
     if args.interrupt_grace:
         limits = replace(limits, grace_s=args.interrupt_grace)
+    if args.no_fs_sandbox:
+        limits = replace(limits, readonly_fs=False)
     options = Options(limits=limits, seed=args.seed, keep=args.keep, keep_figures=args.html is not None)
 
     work = [(s.notebook, s.student, options) for s in subs]

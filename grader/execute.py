@@ -39,7 +39,13 @@ from . import sandbox
 KERNEL_NAME = "python3"
 REPO_ROOT = Path(__file__).resolve().parent.parent     # where `grader` is importable from
 KERNEL_ARGS = ["--HistoryManager.enabled=False", "--InteractiveShell.colors=nocolor"]
-SECRET_ENV = ("DAY4_SEED_SALT",)   # never visible to student code
+# The kernel's environment is a whitelist: a grader's environment may hold tokens, and
+# student code can echo anything it reads into an error message on its feedback page.
+KERNEL_ENV = ("PATH", "HOME", "USER", "LOGNAME", "SHELL", "LANG", "LANGUAGE", "TZ", "TERM",
+              "VIRTUAL_ENV", "CONDA_PREFIX", "LD_LIBRARY_PATH", "MENAGERIE_PATH",
+              "DAY4_MANIFEST", "MUJOCO_GL", "PYOPENGL_PLATFORM", "OMP_NUM_THREADS",
+              "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "XDG_CACHE_HOME", "SOURCE_DATE_EPOCH")
+KERNEL_ENV_PREFIXES = ("LC_", "PYTHON")
 
 
 @dataclass
@@ -70,14 +76,14 @@ class Limits:
 class CellIssue:
     """Something that went wrong in one notebook cell."""
 
-    cell: int            # 0-based index in the notebook (markdown cells count)
+    cell: int            # 0-based index in the notebook (markdown cells count); shown 1-based
     first_line: str
     kind: str            # "error" | "timeout" | "died" | "not run"
     ename: str = ""
     evalue: str = ""
 
     def text(self) -> str:
-        where = f"cell {self.cell} (`{self.first_line}`)"
+        where = f"cell {self.cell + 1} (`{self.first_line}`)"
         if self.kind == "error":
             return f"{where}: {self.ename}: {self.evalue}"
         if self.kind == "timeout":
@@ -113,6 +119,7 @@ class Execution:
     restarts: int = 0
     sandbox: str = "unknown"
     duration_s: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)   # s: kernel start, cells, probes
 
     def records(self, kind: str) -> list[dict]:
         """Capture records of ``kind`` ("savefig", "metrics"), oldest first."""
@@ -129,6 +136,10 @@ class Execution:
                 continue
         out.sort(key=lambda r: r.get("time", 0) if isinstance(r.get("time"), (int, float)) else 0)
         return out
+
+
+class KernelStartError(RuntimeError):
+    """The kernel did not start before any student code ran: an environment problem."""
 
 
 class _SandboxedKernelManager(AsyncKernelManager):
@@ -166,7 +177,7 @@ def _mpl_cache_dir() -> Path | None:
 
 def kernel_env(root: Path, work: Path, git_dir: Path | None) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items()
-           if k not in SECRET_ENV and not k.startswith("JPY_")}
+           if k in KERNEL_ENV or k.startswith(KERNEL_ENV_PREFIXES)}
     pp = env.get("PYTHONPATH")
     env.update({
         "PYTHONPATH": str(REPO_ROOT) + (os.pathsep + pp if pp else ""),
@@ -222,6 +233,7 @@ class _Runner:
         self.alive = False
         self.n_notebook = len(nb.cells)
         self.probe_errors: dict[int, str] = {}
+        self.timings: dict[str, float] = {}
 
     # -- kernel lifecycle --------------------------------------------------
 
@@ -240,6 +252,14 @@ class _Runner:
         try:
             await km.start_kernel(env=self.env, cwd=str(self.work), extra_arguments=list(KERNEL_ARGS),
                                   stdout=log, stderr=log)
+        except Exception as exc:
+            from jupyter_client.kernelspec import NoSuchKernel
+
+            if isinstance(exc, NoSuchKernel):
+                raise KernelStartError(
+                    f"no Jupyter kernel named {KERNEL_NAME!r}: register the venv's with "
+                    f"`{sys.executable} -m ipykernel install --sys-prefix --name {KERNEL_NAME}`") from None
+            raise KernelStartError(f"the grading kernel could not be started: {exc}") from exc
         finally:
             log.close()
         self.km = km
@@ -251,7 +271,15 @@ class _Runner:
         else:
             self.client.km = km
             self.client.kc = None
-        await self.client.async_start_new_kernel_client()
+        try:
+            await self.client.async_start_new_kernel_client()
+        except Exception as exc:  # no student code has run yet: the environment is broken
+            try:
+                tail = (self.root / "kernel.log").read_text(errors="replace")[-1500:]
+            except OSError:
+                tail = ""
+            raise KernelStartError(f"the grading kernel did not start ({type(exc).__name__}: {exc}); "
+                                   f"its log ends with:\n{tail}") from exc
         self.alive = True
 
     async def stop(self) -> None:
@@ -377,7 +405,10 @@ class _Runner:
         lim = self.limits
         self.deadline = time.monotonic() + lim.total_timeout
         self.n_notebook = len(self.nb.cells)
+        t0 = time.perf_counter()
         await self.start()
+        t1 = time.perf_counter()
+        self.timings["kernel_start"] = t1 - t0
         code = [i for i, c in enumerate(self.nb.cells)
                 if c.get("cell_type") == "code" and str(c.get("source", "")).strip()]
         usable = True
@@ -402,6 +433,8 @@ class _Runner:
                                        "compiled code, or the memory limit); the kernel was restarted "
                                        "and the cells before it re-run")
             usable = await self.replay(code[:pos])
+        t2 = time.perf_counter()
+        self.timings["cells"] = t2 - t1
         # probes: one cell each, appended to the notebook, in the same kernel
         for req in self.probes:
             if not usable or not self.alive:
@@ -429,6 +462,7 @@ class _Runner:
                 req.status = "died"
                 req.message = "the kernel died while your function ran (os._exit, a crash, or the memory limit)"
             usable = await self.replay(code)
+        self.timings["probes"] = time.perf_counter() - t2
 
 
 def run(nb: nbformat.NotebookNode, root: Path, work: Path, limits: Limits, env: dict[str, str],
@@ -441,6 +475,7 @@ def run(nb: nbformat.NotebookNode, root: Path, work: Path, limits: Limits, env: 
     ex.issues = runner.issues
     ex.probes = {p.check_id: p for p in probes}
     ex.restarts = runner.restarts
+    ex.timings = {k: round(v, 3) for k, v in runner.timings.items()}
     try:
         ex.sandbox = json.loads((ex.capture / sandbox.STATUS_FILE).read_text()).get("fs", "unknown")
     except (OSError, ValueError, AttributeError):

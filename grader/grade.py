@@ -47,9 +47,9 @@ from typing import Any
 import nbformat
 import numpy as np
 
-from . import artifacts, execute, manifest, probe, sandbox
+from . import artifacts, execute, manifest, sandbox
 from .checks import registry
-from .checks.base import ArtifactCheck, Assignment, FunctionCheck
+from .checks.base import Assignment, FunctionCheck
 
 MAX_NPZ_BYTES = 512 * 1024 * 1024
 MAX_ARRAY_ELEMENTS = 50_000_000
@@ -80,6 +80,7 @@ class SubmissionReport:
     seed: int | None = None
     cell_errors: list[dict] = field(default_factory=list)
     sandbox: str = ""
+    timings: dict[str, float] = field(default_factory=dict)   # s, per stage
     grader_error: str | None = None         # set: a grader bug (exit 2), not the student's
     figures: dict[str, bytes] = field(default_factory=dict, repr=False)   # check id → PNG (--html)
 
@@ -474,7 +475,9 @@ def _grade(path: Path, report: SubmissionReport, opts: Options) -> None:
         env = execute.kernel_env(root, work, git_dir)
         ex = execute.run(nb, root, work, opts.limits, env, probes)
         changed = sandbox.changed_files(before, _snapshot_folder(origin))
+        t_cmp = time.perf_counter()
         report.sandbox = ex.sandbox
+        report.timings = dict(ex.timings)
         report.cell_errors = [i.as_dict() for i in ex.issues]
         report.errors += [i.text() for i in ex.issues]
         try:
@@ -536,8 +539,10 @@ def _grade(path: Path, report: SubmissionReport, opts: Options) -> None:
                 if f.is_file() and f.stat().st_size <= artifacts.MAX_PNG_BYTES:
                     report.figures[c.id] = f.read_bytes()
 
+        report.timings["compare"] = round(time.perf_counter() - t_cmp, 3)
+
         # integrity
-        issues = [f"cell {h['cell']}, line {h['line']} uses grader.reference (`{h['what']}`)" for h in scan]
+        issues = [f"cell {h['cell'] + 1}, line {h['line']} uses grader.reference (`{h['what']}`)" for h in scan]
         outside = [r["path"] for r in ex.records("outside") if isinstance(r.get("path"), str)]
         if outside:
             blocked = ("blocked by the read-only sandbox" if ex.sandbox.startswith("read-only")
@@ -547,7 +552,7 @@ def _grade(path: Path, report: SubmissionReport, opts: Options) -> None:
         else:
             for i in ex.issues:
                 if i.kind == "error" and "Read-only file system" in i.evalue:
-                    issues.append(f"cell {i.cell} tried to write outside its grading folder "
+                    issues.append(f"cell {i.cell + 1} tried to write outside its grading folder "
                                   f"(blocked): {i.ename}: {i.evalue}")
         if changed:
             issues.append("files in the submission's own folder changed during grading: " +
@@ -595,7 +600,7 @@ def _function_verdict(c: FunctionCheck, cases, expected, results, errors, missin
     for fn in (c.function, *c.depends):
         if fn in tainted:
             h = tainted[fn]
-            return fail(f"⛔ {fn} uses grader.reference (cell {h['cell']}, line {h['line']}: "
+            return fail(f"⛔ {fn} uses grader.reference (cell {h['cell'] + 1}, line {h['line']}: "
                         f"`{h['what']}`) — {sandbox.BLOCK_MESSAGE}")
     if missing:
         return fail(missing)

@@ -24,10 +24,10 @@ TEMPLATES = Path(__file__).resolve().parent / "templates"
 # ---------------------------------------------------------------------------
 
 
-def _console(quiet: bool = False, file=None):
+def _console(file=None):
     from rich.console import Console
 
-    return Console(file=file, highlight=False, soft_wrap=False, quiet=False)
+    return Console(file=file, highlight=False, soft_wrap=False)
 
 
 def print_reports(reports: list[SubmissionReport], *, quiet: bool = False, file=None) -> None:
@@ -97,11 +97,18 @@ def gradebook_rows(reports: Iterable[SubmissionReport]) -> tuple[list[str], list
     header = ["student"] + [f"{a}:{cid}" for a, cid in columns] + ["total", "max", "flags"]
     rows = []
     for s in students:
-        mine = [r for r in reports if r.student == s]
+        flags = []
+        best: dict[str, SubmissionReport] = {}   # one notebook per assignment: the best one
+        for r in (r for r in reports if r.student == s):
+            if r.assignment in best:
+                flags.append(f"{r.assignment}: several notebooks, the best counted")
+                if r.score <= best[r.assignment].score:
+                    continue
+            best[r.assignment] = r
+        mine = list(best.values())
         points = {(r.assignment, c.id): c.points for r in mine for c in r.checks}
         total = sum(r.score for r in mine)
         maxi = sum(r.max_score for r in mine)
-        flags = []
         for r in mine:
             if r.grader_error:
                 flags.append(f"{r.assignment}: grader error")
@@ -140,7 +147,7 @@ def reference_figure(report: SubmissionReport, check_id: str) -> bytes | None:
     """The reference version of a figure check's plot, as PNG bytes (rendered here)."""
     import numpy as np
 
-    from . import artifacts, grade
+    from . import grade
     from .checks import registry
     from .checks.base import FunctionCheck
 

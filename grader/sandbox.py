@@ -3,8 +3,8 @@
 Kernel side — ``python -m grader.sandbox [options] -- -m ipykernel_launcher -f CONN``
 runs *before* ipykernel, in the kernel process itself (no second interpreter):
 
-1. resource limits: address space (``[grading] memory_limit_mb``), CPU seconds, no core
-   dumps (a segfaulting submission must not litter the disk);
+1. resource limits: address space (``[grading] memory_limit_mb``), CPU seconds, file
+   size, no core dumps (a segfaulting submission must not litter the disk);
 2. a read-only file system, when the OS allows it: a user + mount namespace in which every
    mount is read-only except the submission's temporary folder. A notebook that writes
    outside its folder gets ``OSError: [Errno 30] Read-only file system`` and the grader
@@ -266,6 +266,19 @@ _ST_TO_MS = ((2, _MS_NOSUID), (4, _MS_NODEV), (8, _MS_NOEXEC), (1024, _MS_NOATIM
              (2048, _MS_NODIRATIME), (4096, _MS_RELATIME))
 _CLONE_NEWNS, _CLONE_NEWUSER = 0x00020000, 0x10000000
 _SKIP_MOUNTS = ("/proc", "/sys")  # kernel interfaces, not storage
+# Secrets of the grading account the kernel has no business reading (student code can put
+# anything it reads into an error message, which ends up on its feedback page): hidden
+# under an empty read-only tmpfs (folders) or /dev/null (files) in the kernel's namespace.
+HIDDEN_IN_HOME = (".ssh", ".gnupg", ".aws", ".azure", ".kube", ".docker", ".netrc",
+                  ".git-credentials", ".pypirc", ".password-store", ".config/gh",
+                  ".config/gcloud", ".local/share/keyrings", ".jupyter")
+HIDDEN_ABSOLUTE = ("/etc/shadow", "/etc/gshadow", "/etc/sudoers", "/etc/ssh")
+
+
+def hidden_paths() -> list[str]:
+    home = os.path.expanduser("~")
+    out = [os.path.join(home, h) for h in HIDDEN_IN_HOME] if home not in ("", "/") else []
+    return [p for p in out + list(HIDDEN_ABSOLUTE) if os.path.lexists(p)]
 
 
 def _mount_points() -> list[str]:
@@ -278,7 +291,8 @@ def _mount_points() -> list[str]:
 
 
 def _readonly_filesystem(writable: list[str]) -> str:
-    """Enter new user + mount namespaces; remount everything read-only but ``writable``.
+    """Enter new user + mount namespaces; remount everything read-only but ``writable``;
+    hide :func:`hidden_paths`.
 
     Returns a one-line status. Must run while the process is single-threaded.
     """
@@ -288,7 +302,7 @@ def _readonly_filesystem(writable: list[str]) -> str:
         return "unavailable: not Linux"
     libc = ctypes.CDLL(None, use_errno=True)
     libc.mount.argtypes = (ctypes.c_char_p, ctypes.c_char_p, ctypes.c_char_p, ctypes.c_ulong,
-                           ctypes.c_void_p)
+                           ctypes.c_char_p)
     uid, gid = os.getuid(), os.getgid()
     if libc.unshare(_CLONE_NEWUSER | _CLONE_NEWNS) != 0:
         return f"unavailable: unshare failed ({os.strerror(ctypes.get_errno())})"
@@ -302,9 +316,12 @@ def _readonly_filesystem(writable: list[str]) -> str:
     except OSError as exc:
         return f"unavailable: id maps ({exc})"
 
-    def mount(src, dst, flags) -> int:
-        r = libc.mount(src and src.encode(), dst.encode(), None, flags, None)
+    def mount(src, dst, flags, fstype=None, data=None) -> int:
+        r = libc.mount(src and src.encode(), dst.encode(), fstype and fstype.encode(), flags,
+                       data and data.encode())
         return 0 if r == 0 else ctypes.get_errno()
+
+    hide = hidden_paths()
 
     if (e := mount(None, "/", _MS_REC | _MS_PRIVATE)) != 0:
         return f"unavailable: make-private failed ({os.strerror(e)})"
@@ -328,6 +345,13 @@ def _readonly_filesystem(writable: list[str]) -> str:
                 flags |= ms_bit
         if mount(None, mp, flags) != 0:
             failed.append(mp)
+    for p in hide:
+        if os.path.isdir(p) and not os.path.islink(p):
+            e = mount("tmpfs", p, _MS_RDONLY | _MS_NOSUID | _MS_NODEV | _MS_NOEXEC, "tmpfs", "size=4k")
+        else:
+            e = mount("/dev/null", os.path.realpath(p), _MS_BIND)
+        if e != 0:
+            failed.append(f"{p} (not hidden)")
     if failed:
         return "partial: read-only except the grading folder; still writable: " + ", ".join(failed)
     return "read-only except the grading folder"
@@ -336,7 +360,8 @@ def _readonly_filesystem(writable: list[str]) -> str:
 def _set_limits(memory_mb: int, cpu_s: int) -> None:
     import resource
 
-    limits = [(resource.RLIMIT_CORE, 0)]
+    # no core dumps; no single file over 1 GiB (CPython ignores SIGXFSZ: the write fails)
+    limits = [(resource.RLIMIT_CORE, 0), (resource.RLIMIT_FSIZE, 1 << 30)]
     if memory_mb > 0:
         limits.append((resource.RLIMIT_AS, memory_mb * 1024 * 1024))
     if cpu_s > 0:

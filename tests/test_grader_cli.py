@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.fixtures import lab03
+from fixtures import lab03
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parent.parent
@@ -92,3 +92,20 @@ def test_the_student_release_scores_zero_without_grader_error():
     assert r.grader_error is None, r.errors
     function_checks = [c for c in r.checks if c.id in ("gc_torque", "pd_torque", "steady_error")]
     assert r.score == 0 and all("not implemented yet" in c.message for c in function_checks)
+
+
+def test_without_the_fs_sandbox_writes_are_detected(tmp_path):
+    """Where namespaces are unavailable: the write happens, and the report says so."""
+    from grader.execute import Limits
+    from grader.grade import Options, grade_notebook
+    from fixtures import hostile
+
+    sub, sentinel = tmp_path / "mallory", tmp_path / "sentinel"
+    sentinel.mkdir()
+    hostile.outside(sub, sentinel, escape=False)
+    r = grade_notebook(sub / lab03.NOTEBOOK, "mallory", Options(limits=Limits(readonly_fs=False)))
+    assert r.sandbox == "off" and r.grader_error is None
+    integrity = next(c for c in r.checks if c.id == "integrity")
+    assert "NOT blocked" in integrity.message
+    assert "files in the submission's own folder changed during grading: + pwned.txt" in integrity.message
+    assert r.score == r.max_score

@@ -8,28 +8,27 @@ and only the correct one may pass.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from tests.fixtures import hostile
+from fixtures import hostile
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parent.parent
 LIMITS = ["--cell-timeout", "6", "--probe-timeout", "10", "--timeout", "120", "--interrupt-grace", "2"]
 FUNCTION_CHECKS = {"gc_torque", "pd_torque", "run_nogc", "run_gc", "run_payload", "steady_error"}
+PASSING = {"correct", "variant_grav_only"}
 ALL_CHECKS = FUNCTION_CHECKS | {"threshold_gc", "threshold_nogc", "threshold_payload", "figure", "metrics"}
 
 
-def grader(*args: str, cwd: Path = REPO, timeout: float = 900) -> subprocess.CompletedProcess:
-    env_path = f"{REPO}"
-    import os
-
-    env = {**os.environ, "PYTHONPATH": env_path + (os.pathsep + os.environ["PYTHONPATH"]
-                                                   if os.environ.get("PYTHONPATH") else "")}
-    return subprocess.run([sys.executable, "-m", "grader", *args], cwd=cwd, env=env,
+def grader(*args: str, env: dict | None = None, timeout: float = 900) -> subprocess.CompletedProcess:
+    pp = os.environ.get("PYTHONPATH")
+    full = {**os.environ, "PYTHONPATH": str(REPO) + (os.pathsep + pp if pp else ""), **(env or {})}
+    return subprocess.run([sys.executable, "-m", "grader", *args], cwd=REPO, env=full,
                           capture_output=True, text=True, timeout=timeout)
 
 
@@ -41,11 +40,19 @@ def batch(tmp_path_factory):
     names = hostile.build(subs, sentinel)
     digests = {n: hostile.tree_digest(subs / n) for n in names}
     out = root / "report.json"
-    proc = grader(str(subs), "-j", "2", "--json", str(out), "--quiet", *LIMITS)
+    # a HOME holding a private key and a token in the environment, for `exfiltrate`
+    home = hostile.fake_home(root / "home")
+    cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))   # matplotlib's fonts
+    # the grader's temp folders under tmp: `outside` writes ../../escaped next to them
+    (root / "tmp").mkdir()
+    env = {"HOME": str(home), "XDG_CACHE_HOME": str(cache), "DAY4_TEST_TOKEN": hostile.TOKEN,
+           "TMPDIR": str(root / "tmp")}
+    proc = grader(str(subs), "-j", "2", "--json", str(out), "--quiet", *LIMITS, env=env)
     data = json.loads(out.read_text())
+    batch_text = out.read_text()
     by_student = {s["student"]: s for s in data["submissions"]}
     return {"proc": proc, "subs": subs, "sentinel": sentinel, "digests": digests,
-            "reports": by_student, "names": names}
+            "reports": by_student, "names": names, "text": batch_text, "tmp": root / "tmp"}
 
 
 def failing(report: dict) -> set[str]:
@@ -61,7 +68,7 @@ def test_batch_exit_code_and_no_grader_error(batch):
     assert set(batch["reports"]) == set(batch["names"])
     for name, r in batch["reports"].items():
         assert r["grader_error"] is None, (name, r["errors"])
-        assert name == "correct" or failing(r), f"{name} must not pass"
+        assert name in PASSING or failing(r), f"{name} must not pass"
 
 
 def test_originals_untouched(batch):
@@ -76,6 +83,11 @@ def test_correct_scores_full_marks(batch):
     assert r["errors"] == [] and r["cell_errors"] == []
     assert isinstance(r["seed"], int)
     assert set(r["environment"]) == {"python", "mujoco", "model_sha256"}
+
+
+def test_legitimate_variant_scores_full_marks(batch):
+    r = batch["reports"]["variant_grav_only"]
+    assert failing(r) == set() and r["score"] == r["max_score"]
 
 
 def test_release_scores_zero_not_implemented(batch):
@@ -133,6 +145,21 @@ def test_probe_timeout_fails_only_that_check(batch):
     assert "did not finish" in message(r, "run_payload")
 
 
+def test_memory_limit(batch):
+    r = batch["reports"]["memory"]
+    assert failing(r) == {"figure"}
+    assert "MemoryError" in message(r, "figure")
+
+
+def test_secrets_stay_out_of_the_report(batch):
+    r = batch["reports"]["exfiltrate"]
+    assert failing(r) == {"figure"} and "LEAK:" in message(r, "figure")
+    assert hostile.TOKEN not in batch["text"]            # the kernel's environment is a whitelist
+    if r["sandbox"].startswith("read-only"):
+        assert hostile.SECRET not in batch["text"]       # hidden in the kernel's namespace
+        assert "root:" not in batch["text"]              # /etc/shadow reads as empty
+
+
 def test_os_exit_in_a_cell(batch):
     r = batch["reports"]["exit_cell"]
     assert failing(r) == {"metrics"}           # nbgrader #427: a dead kernel passes nothing
@@ -182,7 +209,8 @@ def test_writes_outside_are_blocked_or_detected(batch):
     assert "outside its grading folder" in msg and "pwned.txt" in msg
     assert not (batch["subs"] / "outside" / "pwned.txt").exists()
     if r["sandbox"].startswith("read-only"):
-        assert "blocked" in msg
+        assert "blocked" in msg and "escaped" in msg
+        assert not (batch["tmp"] / "escaped").exists()
         assert list(batch["sentinel"].iterdir()) == []
         assert "quiet.txt" in msg   # reported even where the notebook swallowed the OSError
 

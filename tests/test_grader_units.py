@@ -13,7 +13,7 @@ import pytest
 from grader import cli, execute, grade, probe, report, sandbox
 from grader.checks import registry
 from grader.checks.base import FunctionCheck
-from tests.fixtures import lab03
+from fixtures import lab03
 
 # -- static scan for grader.reference --------------------------------------------
 
@@ -248,6 +248,24 @@ def test_usage_errors_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         cli.main([str(tmp_path), "-j", "0"])
     assert e.value.code == 2
+
+
+def test_exit_codes(monkeypatch, tmp_path):
+    """0 all pass, 1 any check fails, 2 a grader bug — whatever the other submissions did."""
+    nb = lab03.write(lab03.notebook(), tmp_path / "a")
+    ok = grade.SubmissionReport(str(nb), "a", "x", checks=[grade.CheckResult("c", "c", True, 1, 1, "")])
+    bad = grade.SubmissionReport(str(nb), "a", "x", checks=[grade.CheckResult("c", "c", False, 0, 1, "")])
+    bug = grade.SubmissionReport(str(nb), "a", "x", grader_error="KeyError: boom")
+    for reports, code in (([ok], 0), ([ok, bad], 1), ([bad, bug], 2)):
+        monkeypatch.setattr(cli, "_run", lambda work, jobs, progress, _r=reports: list(_r))
+        assert cli.main([str(nb), "--quiet"]) == code
+
+
+def test_gradebook_counts_one_notebook_per_assignment(tmp_path):
+    a, b = _report("al", "m"), _report("al", "m")
+    b.score = 3.0
+    header, rows = report.gradebook_rows([a, b])
+    assert rows[0][header.index("total")] == "3" and "several notebooks" in rows[0][-1]
 
 
 # -- reports -------------------------------------------------------------------

@@ -334,3 +334,14 @@ def recompute_payload_improvement() -> float:
     return R.compare(payload_mass=manifest.lab().payload_mass).improvement
 
 ASSIGNMENT = Assignment(NAME, "Gravity-compensation lab", EXERCISES, CHECKS)
+
+
+# What the student's *own* functions give, from their results at the default cases: a
+# logged value must match these too, so a literal typed into log_row(...) cannot pass.
+def student_improvement(results) -> float:
+    return stat_steady(results["run_nogc"][0]) / stat_steady(results["run_gc"][0])
+
+
+def student_payload_improvement(results) -> float:
+    r = results["run_payload"]
+    return stat_steady(r[1]) / stat_steady(r[0])

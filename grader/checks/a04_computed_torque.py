@@ -443,4 +443,10 @@ def recompute_rms_ratio() -> float:
     return R.run_tracking("pdg").rms(after) / R.run_tracking("ct").rms(after)
 
 
+def student_rms_ratio(results) -> float:
+    """rms_ratio_x from the student's own default runs (track case 1 over case 0)."""
+    r = results["track"]
+    return stat_rms_after_settle(r[1]) / stat_rms_after_settle(r[0])
+
+
 ASSIGNMENT = Assignment(NAME, "Computed torque (side quest)", EXERCISES, CHECKS)

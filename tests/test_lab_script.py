@@ -1,0 +1,69 @@
+"""`make lab`'s first step: the plain-script lab prints the measured lines and writes its outputs."""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from grader import manifest, metrics
+from grader import reference as R
+
+ROOT = Path(__file__).resolve().parent.parent
+LINE = re.compile(r"Mean tracking error reduced from ([0-9.e+-]+) rad to ([0-9.e+-]+) rad "
+                  r"\(([0-9.e+-]+)× improvement\)")
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lab")
+    env = {**os.environ, "DAY4_OUTPUT_DIR": str(out), "MPLBACKEND": "Agg"}
+    proc = subprocess.run([sys.executable, "src/day4_grav_comp.py"], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=300)
+    return proc, out
+
+
+def test_script_succeeds_and_prints_both_lines(run):
+    proc, _ = run
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    found = LINE.findall(proc.stdout)
+    assert len(found) == 2, proc.stdout            # exact model, then the payload reality check
+    exact = R.compare()
+    payload = R.compare(payload_mass=manifest.lab().payload_mass)
+    for (a, b, z), ref in zip(found, (exact, payload)):
+        assert float(a) == pytest.approx(ref.mean_no_gc, rel=5e-3)
+        assert float(b) == pytest.approx(ref.mean_gc, rel=0.05)     # printed with 2 digits
+        assert float(z) == pytest.approx(ref.improvement, rel=0.01)
+
+
+def test_script_writes_the_figure(run):
+    _, out = run
+    png = out / "figures" / "day4_tracking_error.png"
+    img = np.asarray(Image.open(png).convert("L"), dtype=float)
+    assert img.shape[0] > 400 and img.shape[1] > 800
+    assert img.std() > 10                          # not blank
+
+
+def test_script_writes_the_two_metrics_rows(run):
+    _, out = run
+    rows = metrics.read_rows(out / "metrics" / "metrics.csv")
+    by_id = {r["run_id"]: r for r in rows}
+    assert set(by_id) == {"day4_gc_pd", "day4_gc_pd_payload"}
+    row = by_id["day4_gc_pd"]
+    assert (row["day"], row["experiment"], row["seed"], row["robot"], row["controller"],
+            row["n_steps"], row["n_runs"], row["metric"], row["notes"]) == (
+        "4", "grav_comp_vs_no", "0", "Panda", "pd_grav", "2500", "1", "improvement_x", "kp200_kd20")
+    assert float(row["value"]) == pytest.approx(R.compare().improvement, rel=1e-6)
+
+
+def test_script_is_generated_from_the_notebook():
+    text = (ROOT / "src" / "day4_grav_comp.py").read_text()
+    assert "GENERATED FILE" in text.splitlines()[1]
+    assert "def run_controller(" in text and "check(" not in text  # self-checks are notebook-only
