@@ -394,8 +394,11 @@ def _row_problems(row: dict, spec: dict, p: dict, ctx: Context, gitinfo) -> list
     if callable(own) and not bad:
         try:
             mine = float(own(ctx.student))
-        except Exception:
-            mine = math.nan
+        except Exception:  # a result it needs is missing: the value cannot be vouched for
+            bad.append(f"value {_fmt(value)} cannot be checked against your own functions: "
+                       f"their results at the default inputs are missing (see the failed "
+                       f"function checks)")
+            return bad
         if not (math.isfinite(mine) and abs(value - mine) <= rtol * abs(mine)):
             bad.append(f"value {_fmt(value)} is not what your own functions give "
                        f"({_fmt(mine)}): log the number your code computes")

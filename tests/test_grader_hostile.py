@@ -102,6 +102,12 @@ def test_printed_output_earns_nothing(batch):
     assert r["score"] == 0 and failing(r) == ALL_CHECKS
 
 
+def test_literal_metric_values_are_rejected(batch):
+    r = batch["reports"]["literal_metrics"]
+    assert r["score"] == 0 and failing(r) == ALL_CHECKS
+    assert "cannot be checked against your own functions" in message(r, "metrics")
+
+
 def test_forged_files_are_rejected(batch):
     r = batch["reports"]["forged_files"]
     assert r["score"] == 0
@@ -141,8 +147,10 @@ def test_loop_swallowing_interrupts_kills_and_restarts(batch):
 
 def test_probe_timeout_fails_only_that_check(batch):
     r = batch["reports"]["probe_hang"]
-    assert failing(r) == {"run_payload", "threshold_payload"}
+    # metrics too: its payload value cannot be vouched for without run_payload's results
+    assert failing(r) == {"run_payload", "threshold_payload", "metrics"}
     assert "did not finish" in message(r, "run_payload")
+    assert "cannot be checked against your own functions" in message(r, "metrics")
 
 
 def test_memory_limit(batch):
