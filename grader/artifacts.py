@@ -148,7 +148,7 @@ def _threshold(chk: ArtifactCheck, ctx: Context) -> Verdict:
         rel = "≥"
     src = f"your {p['from']} run (case {p.get('case', 0)})"
     verdict = "" if ok else "not "
-    return Verdict(bool(ok), f"{p['stat']} of {src} = {_fmt(v)}, {verdict}{rel} {_fmt(bound)} "
+    return Verdict(bool(ok), f"{p.get('label', p['stat'])} of {src} = {_fmt(v)}, {verdict}{rel} {_fmt(bound)} "
                              f"({p.get('max', p.get('min'))})")
 
 
@@ -167,7 +167,7 @@ def _ratio(chk: ArtifactCheck, ctx: Context) -> Verdict:
     ratio = num / den if den != 0 else (math.inf if num > 0 else math.nan)
     bound = ctx.thresholds[p["min"]]
     ok = ratio >= bound
-    return Verdict(bool(ok), f"{p['stat']} ratio of your {p['from']} runs, case {p['num_case']} / "
+    return Verdict(bool(ok), f"{p.get('label', p['stat'])} ratio of your {p['from']} runs, case {p['num_case']} / "
                              f"case {p['den_case']} = {_fmt(num)} / {_fmt(den)} = {_fmt(ratio)}×, "
                              f"{'' if ok else 'not '}≥ {_fmt(bound)} ({p['min']})")
 

@@ -17,6 +17,22 @@ GC = dict(color="C0", label="PD + gravity comp")
 FLOOR = 1e-12  # rad: |e| below this is drawn at the floor of the log axis
 
 
+def _finish(fig, axes, column_titles: tuple[str, str], title: str, path) -> matplotlib.figure.Figure:
+    """Shared layout of the two-column course figures: legends, titles, labels, save."""
+    for ax in axes[:, 0]:
+        ax.legend(loc="lower right", fontsize=9)
+    for ax, text in zip(axes[0], column_titles):
+        ax.set_title(text, fontsize=10)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=120)
+    return fig
+
+
 def plot_tracking_error(
     t: np.ndarray,
     err_no_gc: np.ndarray,
@@ -56,18 +72,7 @@ def plot_tracking_error(
         ax.set_ylim(FLOOR / 3, 1.0)
         ax.set_ylabel(f"joint {j + 1}  |q − q_home| (rad)")
         az.set_ylabel(f"joint {j + 1}  change from pre-push (mrad)")
-    for ax in axes[:, 0]:
-        ax.legend(loc="lower right", fontsize=9)
-    axes[0, 1].set_title("zoom on the push", fontsize=10)
-    axes[0, 0].set_title("whole run, log scale", fontsize=10)
-    axes[-1, 0].set_xlabel("time (s)")
-    axes[-1, 1].set_xlabel("time (s)")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=120)
-    return fig
+    return _finish(fig, axes, ("whole run, log scale", "zoom on the push"), title, path)
 
 
 CT = dict(color="C2", label="computed torque")
@@ -110,15 +115,5 @@ def plot_computed_torque(
         al.set_ylim(1e-7, 0.2)
         ax.set_ylabel(f"joint {j + 1}  q − q_des (rad)")
         al.set_ylabel(f"joint {j + 1}  |q − q_des| (rad)")
-    for ax in axes[:, 0]:
-        ax.legend(loc="lower right", fontsize=9)
-    axes[0, 0].set_title("signed error, linear", fontsize=10)
-    axes[0, 1].set_title(f"|error|, log scale (dotted: t = {settle_time:g} s)", fontsize=10)
-    axes[-1, 0].set_xlabel("time (s)")
-    axes[-1, 1].set_xlabel("time (s)")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=120)
-    return fig
+    return _finish(fig, axes, ("signed error, linear",
+                               f"|error|, log scale (dotted: t = {settle_time:g} s)"), title, path)

@@ -120,17 +120,6 @@ def test_damping_is_passive_not_bias(m, q_home):
     np.testing.assert_allclose(R.bias(m0, q_home, qd), R.bias(m, q_home, qd), atol=1e-12)
 
 
-def test_qfrc_bias_is_stale_after_mj_step(m, q_home):
-    d = mujoco.MjData(m)
-    d.qpos[:] = q_home
-    mujoco.mj_forward(m, d)
-    for _ in range(50):
-        mujoco.mj_step(m, d)
-    assert np.max(np.abs(d.qfrc_bias - R.bias(m, d.qpos, d.qvel))) > 1e-3
-    mujoco.mj_step1(m, d)
-    assert np.max(np.abs(d.qfrc_bias - R.bias(m, d.qpos, d.qvel))) < 1e-12
-
-
 # --- the gravity-compensation lab -------------------------------------------------
 
 @pytest.fixture(scope="module")

@@ -286,14 +286,14 @@ CHECKS = (
     # Thresholds on the student's own default runs (case 0), measured with the reference's
     # statistic (stat_<name> below), bounds from environment.toml [thresholds].
     ArtifactCheck("threshold_gc", "with gravity comp, steady-state |e| ≤ 0.01 rad", 1,
-                  "threshold", {"from": "run_gc", "case": 0, "stat": "steady",
+                  "threshold", {"from": "run_gc", "case": 0, "stat": "steady", "label": "steady-state |e|",
                                 "max": "gc_steady_max"}),
     ArtifactCheck("threshold_nogc", "without gravity comp, the arm sags (≥ threshold)", 1,
-                  "threshold", {"from": "run_nogc", "case": 0, "stat": "steady",
+                  "threshold", {"from": "run_nogc", "case": 0, "stat": "steady", "label": "steady-state |e|",
                                 "min": "nogc_steady_min"}),
     ArtifactCheck("threshold_payload", "with an unmodeled payload, gravity comp still helps", 1,
                   "ratio", {"from": "run_payload", "num_case": 1, "den_case": 0,
-                            "stat": "steady", "min": "payload_improvement_min"}),
+                            "stat": "steady", "label": "steady-state |e|", "min": "payload_improvement_min"}),
     # The figure's plotted data, captured at savefig: each gid's y data must equal the
     # transform of column `column` of output `output` of the reference result of `check`
     # case `case`; x data equals output 0 (t).

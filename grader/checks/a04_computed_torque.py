@@ -397,10 +397,10 @@ CHECKS = (
     ArtifactCheck("ct_beats_pdg", "computed torque tracks ≥ 10× better than PD + gravity comp "
                   "after the start transient", 1,
                   "ratio", {"from": "track", "num_case": 1, "den_case": 0,
-                            "stat": "rms_after_settle", "min": "ct_improvement_min"}),
+                            "stat": "rms_after_settle", "label": "RMS error after t = 2 s", "min": "ct_improvement_min"}),
     ArtifactCheck("ct_torque_limits", "the default computed-torque run stays within the "
                   "Panda's torque limits", 1,
-                  "threshold", {"from": "track", "case": 0, "stat": "peak_torque_ratio",
+                  "threshold", {"from": "track", "case": 0, "stat": "peak_torque_ratio", "label": "peak |τ| / limit",
                                 "max": "ct_torque_ratio_max"}),
     # y data of each gid = column `column` of err (output 1) of the reference result of
     # `check` case `case`, untransformed; x data = t (output 0).
