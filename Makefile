@@ -51,7 +51,7 @@ else
 endif
 
 notebook: $(STAMP)
-	$(VENV)/bin/jupyter lab notebooks/
+	$(VENV)/bin/jupyter lab notebooks/ $(if $(filter 0,$(shell id -u)),--allow-root)  # root: containers, CI boxes
 
 release: $(STAMP)
 	$(VPY) -m grader.release

@@ -115,11 +115,17 @@ def environment() -> dict[str, str]:
 
     from . import model
 
+    drift: list[str] = []
     try:
-        sha = model.find_scene().sha256
+        info = model.find_scene()
+        sha = info.sha256
+        drift = model.check_drift(info)   # prints a visible ⚠ DRIFT line per difference
     except Exception as exc:  # reported, grading still says what it can
         sha = f"unavailable ({exc})"
-    return {"python": platform.python_version(), "mujoco": mujoco.__version__, "model_sha256": sha}
+    env = {"python": platform.python_version(), "mujoco": mujoco.__version__, "model_sha256": sha}
+    if drift:  # every reference number depends on the pinned mujoco and model files
+        env["drift"] = "; ".join(drift)
+    return env
 
 
 def code_sources(nb) -> list[tuple[int, str]]:

@@ -323,3 +323,24 @@ def test_kernel_argv_wraps_the_kernelspec():
                               writable=["/w"], memory_mb=10, cpu_s=5, readonly_fs=True)
     assert cmd[:3] == ["/py", "-m", "grader.sandbox"]
     assert cmd[cmd.index("--"):] == ["--", "-m", "ipykernel_launcher", "-f", "c.json"]
+
+
+def test_environment_reports_drift(tmp_path, monkeypatch, capsys):
+    """A mujoco version other than the pinned one is printed and lands in every report."""
+    from grader import grade, manifest
+
+    text = manifest.manifest_path().read_text().replace('mujoco = "4.0.1"', 'mujoco = "0.0.1"', 1)
+    (tmp_path / "environment.toml").write_text(text)
+    monkeypatch.setenv(manifest.MANIFEST_ENV, str(tmp_path / "environment.toml"))
+    manifest.load.cache_clear()
+    grade.environment.cache_clear()
+    try:
+        with pytest.warns(manifest.DriftWarning):
+            env = grade.environment()
+        assert "pins 0.0.1" in env["drift"]
+        assert "DRIFT" in capsys.readouterr().out
+    finally:
+        monkeypatch.delenv(manifest.MANIFEST_ENV)
+        manifest.load.cache_clear()
+        grade.environment.cache_clear()
+    assert "drift" not in grade.environment()
