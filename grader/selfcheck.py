@@ -8,7 +8,6 @@ everything itself at hidden inputs.
 from __future__ import annotations
 
 import os
-import time
 from typing import Callable
 
 import numpy as np
@@ -79,16 +78,14 @@ def _check(check_id: str, fn: Callable) -> bool:
     if grading():
         print(f"· {check_id}: self-check skipped while grading")
         return False
-    start = time.perf_counter()
     verdicts = run(chk, fn)
     ok = all(v.passed for v in verdicts)
     n_ok = sum(v.passed for v in verdicts)
-    took = time.perf_counter() - start
     if len(verdicts) == 1 and verdicts[0].message.startswith("⏳"):
         print(verdicts[0].message)
         return False
     head = "✓" if ok else "✗"
-    print(f"{head} {check_id} — {chk.title}: {n_ok}/{len(verdicts)} cases pass ({took:.1f} s)")
+    print(f"{head} {check_id} — {chk.title}: {n_ok}/{len(verdicts)} cases pass")  # no timing: stored outputs stay stable
     for i, v in enumerate(verdicts):
         if not v.passed:
             print(f"   case {i}: {v.message}")
