@@ -318,6 +318,23 @@ def _rel(path: Path, repo: Path) -> str:
         return str(path)
 
 
+def coalesce_streams(outputs: list) -> list:
+    """Merge consecutive stream outputs of the same stream into one.
+
+    How a kernel chunks printed text depends on timing; merged, the stored outputs of two
+    runs are byte-identical, so re-executing leaves no diff when nothing changed.
+    """
+    merged: list = []
+    for out in outputs:
+        prev = merged[-1] if merged else None
+        if (out.get("output_type") == "stream" and prev is not None
+                and prev.get("output_type") == "stream" and prev.get("name") == out.get("name")):
+            prev["text"] = prev["text"] + out["text"]
+        else:
+            merged.append(out)
+    return merged
+
+
 def execute(notebooks: list[Path] | None = None, repo: Path | None = None, timeout: int = 600) -> int:
     """Re-run each solution notebook in place (nbclient); return the number that failed."""
     repo = repo or REPO
@@ -351,6 +368,9 @@ def execute(notebooks: list[Path] | None = None, repo: Path | None = None, timeo
             print(f"✗ {_rel(path, repo)}: a cell failed; notebook left unchanged\n{exc}",
                   file=sys.stderr)
             continue
+        for cell in nb.cells:
+            if cell.cell_type == "code":
+                cell.outputs = coalesce_streams(cell.outputs)
         nbformat.write(nb, path)
         print(f"✓ {_rel(path, repo)} executed in {time.perf_counter() - start:.1f} s")
     return failed

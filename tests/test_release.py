@@ -233,3 +233,14 @@ def test_student_notebooks_hold_no_solutions_and_no_outputs(real_solutions):
             if cell.cell_type == "code":
                 assert cell.outputs == [] and cell.execution_count is None
                 ast.parse(cell.source)                           # no magics: also a plain script
+
+
+def test_coalesce_streams_merges_chunked_prints():
+    from nbformat.v4 import new_output
+
+    from grader.release import coalesce_streams
+
+    outs = [new_output("stream", name="stdout", text="a"), new_output("stream", name="stdout", text="\n"),
+            new_output("stream", name="stderr", text="w\n"), new_output("stream", name="stdout", text="b\n")]
+    merged = coalesce_streams(outs)
+    assert [(o["name"], o["text"]) for o in merged] == [("stdout", "a\n"), ("stderr", "w\n"), ("stdout", "b\n")]
