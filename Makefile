@@ -56,7 +56,7 @@ notebook: $(STAMP)
 release: $(STAMP)
 	$(VPY) -m grader.release
 
-# Kernel cwd = solutions/, PYTHONPATH = the repo, MPLBACKEND=Agg (see grader/release.py execute()).
+# Kernel cwd = solutions/, PYTHONPATH = the repo, inline figures stored (see grader/release.py execute()).
 execute: $(STAMP)
 	$(VPY) -m grader.release --execute
 

@@ -21,7 +21,7 @@ The output is a pure function of the input (byte-identical on every run), so
 
 ``python -m grader.release --execute [NOTEBOOK ...]`` (``make execute``) re-executes the
 solutions in place with nbclient (kernel cwd = the notebook's folder, ``PYTHONPATH`` = the
-repository, ``MPLBACKEND=Agg`` as under nbval), storing outputs; a notebook whose execution
+repository, the inline matplotlib backend so figures are stored), storing outputs; a notebook whose execution
 fails is left untouched.
 
 Example:
@@ -345,10 +345,11 @@ def execute(notebooks: list[Path] | None = None, repo: Path | None = None, timeo
     if os.environ.get("DAY4_OUTPUT_DIR"):
         print(f"note: DAY4_OUTPUT_DIR={os.environ['DAY4_OUTPUT_DIR']} is set: the reference "
               f"figures/ and metrics/ are written there, not under {repo}")
-    # The kernel inherits this process's environment: let it import grader from the repo,
-    # and use the backend `make test` runs nbval with (Agg), so the stored outputs are what
-    # nbval will compare (the inline backend would store figure outputs Agg never emits).
-    os.environ["MPLBACKEND"] = "Agg"
+    # The kernel inherits this process's environment: let it import grader from the repo.
+    # The inline backend stores the figures as images, so a reader of solutions/ sees them.
+    # nbval runs under Agg and never compares images; the notebooks close each figure and
+    # show it with display(fig), whose text part is the same under both backends.
+    os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"
     os.environ["PYTHONPATH"] = os.pathsep.join(
         [str(repo)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])
     failed = 0

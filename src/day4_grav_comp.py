@@ -211,6 +211,7 @@ title = (f"Joint-tracking error: PD only vs PD + gravity comp — "
 fig_path = outputs.figure_path("day4_tracking_error.png")
 fig = plots.plot_tracking_error(t, err_no_gc, err_gc, push_window=LAB.push_window, title=title,
                                 path=fig_path)
+plt.close(fig)   # shown once, by the next cell, whatever the matplotlib backend
 print("Wrote", fig_path.relative_to(outputs.root()))
 
 
