@@ -108,13 +108,6 @@ def pins() -> dict[str, str]:
     return out
 
 
-def requirement_lines(*groups: str) -> list[str]:
-    """``name==version`` lines for the given package groups (all when none given)."""
-    pk = load()["packages"]
-    names = groups or tuple(pk)
-    return [f"{n}=={v}" for g in names for n, v in pk[g].items()]
-
-
 class DriftWarning(UserWarning):
     """The running environment differs from the manifest: reference numbers may not hold."""
 

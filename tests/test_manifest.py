@@ -81,12 +81,6 @@ def test_running_python_satisfies_the_manifest():
     assert bootstrap.satisfies(platform.python_version(), MAN["python"]["requires"])
 
 
-def test_requirement_lines_cover_every_pin():
-    lines = manifest.requirement_lines()
-    assert dict(_req(x) for x in lines) == {_norm(k): v for k, v in manifest.pins().items()}
-    assert all(re.fullmatch(r"[A-Za-z0-9._-]+==[0-9][0-9A-Za-z.+!-]*", x) for x in lines)
-
-
 # --- the installed environment -------------------------------------------------------
 
 @pytest.mark.parametrize("name,version", sorted(manifest.pins().items()))
