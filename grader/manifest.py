@@ -112,6 +112,11 @@ class DriftWarning(UserWarning):
     """The running environment differs from the manifest: reference numbers may not hold."""
 
 
+# warn_drift already prints a visible line; the warning is for code (pytest.warns, -W error).
+# Appended, so a user's own -W filter still takes precedence.
+warnings.filterwarnings("ignore", category=DriftWarning, append=True)
+
+
 def mujoco_drift() -> str | None:
     """A message when the running mujoco differs from the pinned one, else None."""
     import mujoco

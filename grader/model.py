@@ -164,6 +164,7 @@ def load(**kwargs) -> tuple[mujoco.MjModel, mujoco.MjData]:
 def describe(info: SceneInfo | None = None) -> str:
     """One line for notebook headers and reports: versions, model source, hash status."""
     info = info or find_scene()
+    check_drift(info)  # the visible warning comes first, at the top of every notebook
     status = "sha256 ok" if not info.mismatches else f"sha256 DIFFERS ({', '.join(info.mismatches)})"
     return (
         f"mujoco {mujoco.__version__} · Panda from {info.source} "
