@@ -28,3 +28,21 @@ def _isolated_outputs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
 @pytest.fixture
 def repo_root() -> Path:
     return REPO
+
+
+@pytest.fixture(scope="module")
+def m():
+    """The nominal Panda (servos off), one per test module: a module may change it."""
+    from grader import model
+
+    return model.load_model()
+
+
+@pytest.fixture(scope="module")
+def q_home():
+    """The seed's Q_HOME with the fingers closed, shape (nv,)."""
+    import numpy as np
+
+    from grader import manifest
+
+    return np.r_[manifest.lab().q_home, 0.0, 0.0]

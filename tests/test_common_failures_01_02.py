@@ -14,20 +14,10 @@ import nbformat
 import numpy as np
 import pytest
 
-from grader import harness, manifest, model
+from grader import harness, model
 from grader import reference as R
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-@pytest.fixture(scope="module")
-def m():
-    return model.load_model()
-
-
-@pytest.fixture(scope="module")
-def q_home():
-    return np.r_[manifest.lab().q_home, 0.0, 0.0]
 
 
 def _stale_data(m, q, qd=None):

@@ -18,11 +18,6 @@ N_CONFIGS = 12
 
 
 @pytest.fixture(scope="module")
-def m():
-    return model.load_model()
-
-
-@pytest.fixture(scope="module")
 def pm(m):
     return P.build(m)
 

@@ -14,16 +14,6 @@ from grader import harness, manifest, model
 from grader import reference as R
 
 
-@pytest.fixture(scope="module")
-def m():
-    return model.load_model()
-
-
-@pytest.fixture(scope="module")
-def q_home():
-    return np.r_[manifest.lab().q_home, 0.0, 0.0]
-
-
 def _states(m, n=6, seed=11):
     rng = np.random.default_rng(seed)
     for _ in range(n):
