@@ -1,9 +1,8 @@
-"""Day 4 dynamics course package: model loading, reference physics, self-checks, autograder.
+"""Day 4 autograder: reference physics, hidden cases, checks, sandboxed execution, reports.
 
-Students import ``grader.model`` (load the Panda) and ``grader.selfcheck`` (instant
-feedback). ``grader.reference`` holds the reference physics; inside a grading kernel it
-is not importable.
+Instructor side only. Notebooks import the course runtime ``day4``; a grading kernel sees
+``day4`` and nothing of this package (see the sandbox in ``grader.sandbox``).
 """
 from __future__ import annotations
 
-__version__ = "1.0.0"
+__version__ = "1.1.0"

@@ -292,7 +292,7 @@ def _figure(chk: ArtifactCheck, ctx: Context) -> Verdict:
 
 
 def _metrics(chk: ArtifactCheck, ctx: Context) -> Verdict:
-    from . import gitinfo, metrics
+    from day4 import gitinfo, metrics
 
     p = chk.params
     path = ctx.output_dir / "metrics" / "metrics.csv"

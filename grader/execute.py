@@ -2,7 +2,7 @@
 
 Everything runs in **one** kernel per submission (nbclient, ``allow_errors=True`` so every
 cell runs): the notebook's code cells in order, then one probe cell per graded function
-(:mod:`grader.probe`). What can go wrong is recorded, never raised:
+(:mod:`day4.probe`). What can go wrong is recorded, never raised:
 
 * an exception in a cell → a :class:`CellIssue` (cell index, first line, exception);
 * a cell over its time limit → interrupted; if the kernel does not come back within a
@@ -33,7 +33,7 @@ from jupyter_client.manager import AsyncKernelManager
 from nbclient import NotebookClient
 from nbclient.exceptions import CellTimeoutError, DeadKernelError
 
-from . import probe as _probe
+from day4 import probe as _probe
 from . import sandbox
 
 KERNEL_NAME = "python3"
@@ -63,7 +63,7 @@ class Limits:
 
     @classmethod
     def from_manifest(cls) -> "Limits":
-        from . import manifest
+        from day4 import manifest
 
         g = manifest.load().get("grading", {})
         return cls(cell_timeout=float(g.get("cell_timeout", 120)),

@@ -16,7 +16,7 @@ The pipeline, and what each stage trusts:
 3. **reference** results for those cases (and the metrics recomputations) start in a
    thread of this process at once, overlapping the kernel;
 4. **execute** the notebook in a sandboxed kernel (:mod:`grader.execute`), then probe
-   each graded function in the same kernel (:mod:`grader.probe`);
+   each graded function in the same kernel (:mod:`day4.probe`);
 5. **compare** in this process: the raw arrays the probe wrote (``allow_pickle=False``)
    against the reference, by each check's ``compare``; artifact checks by
    :mod:`grader.artifacts`. Nothing the kernel *says* (printed output, self-check lines)
@@ -47,7 +47,8 @@ from typing import Any
 import nbformat
 import numpy as np
 
-from . import artifacts, execute, manifest, sandbox
+from day4 import manifest
+from . import artifacts, execute, sandbox
 from .checks import registry
 from .checks.base import Assignment, FunctionCheck
 
@@ -113,7 +114,7 @@ class Options:
 def environment() -> dict[str, str]:
     import mujoco
 
-    from . import model
+    from day4 import model
 
     drift: list[str] = []
     try:

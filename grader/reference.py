@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from . import manifest
-from .model import load_model
+from day4 import manifest
+from day4.model import load_model
 
 # ---------------------------------------------------------------------------
 # Equation of motion terms

@@ -177,7 +177,7 @@ def _script_header(source_rel: str) -> str:
 # (python -m grader.release); edit the notebook and re-run `make release` instead.
 #
 # Run from the repository root:  .venv/bin/python {SCRIPT_TARGET}
-# It writes figures/ and metrics/metrics.csv under the repository root (grader.outputs).
+# It writes figures/ and metrics/metrics.csv under the repository root (day4.outputs).
 
 import sys
 from pathlib import Path

@@ -177,7 +177,7 @@ def reference_figure(report: SubmissionReport, check_id: str) -> bytes | None:
 
     fig = None
     try:
-        from . import plots
+        from day4 import plots
 
         nogc = [s for g, s in series.items() if g.endswith("_nogc")]
         gc = [s for g, s in series.items() if g.endswith("_gc") and not g.endswith("_nogc")]

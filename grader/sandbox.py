@@ -16,7 +16,7 @@ runs *before* ipykernel, in the kernel process itself (no second interpreter):
    matplotlib is first imported) to write, to a capture folder outside the student's
    output folder, the target's absolute path, the time, the saved file's sha256 and, for
    every Axes, every Line2D's gid, label, x and y data and the axes' scales;
-   ``grader.metrics.log_row`` calls are recorded the same way.
+   ``day4.metrics.log_row`` calls are recorded the same way.
 
 None of this is trusted for a *grade*: the kernel can tamper with anything in its own
 process. It only makes honest mistakes visible and cheating harder; the grader compares raw
@@ -419,7 +419,7 @@ def boot(argv: list[str]) -> None:
     sys.meta_path.insert(0, _BlockReference())
     sys.meta_path.insert(1, _PostImport({
         "matplotlib.figure": _hook_matplotlib(capture),
-        "grader.metrics": _hook_metrics(capture),
+        "day4.metrics": _hook_metrics(capture),
     }))
     with open(os.path.join(capture_dir, STATUS_FILE), "w") as f:
         json.dump({"fs": fs, "pid": os.getpid()}, f)

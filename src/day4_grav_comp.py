@@ -3,7 +3,7 @@
 # (python -m grader.release); edit the notebook and re-run `make release` instead.
 #
 # Run from the repository root:  .venv/bin/python src/day4_grav_comp.py
-# It writes figures/ and metrics/metrics.csv under the repository root (grader.outputs).
+# It writes figures/ and metrics/metrics.csv under the repository root (day4.outputs).
 
 import sys
 from pathlib import Path
@@ -44,8 +44,8 @@ import mujoco
 import numpy as np
 import matplotlib.pyplot as plt
 
-from grader import manifest, metrics, model, outputs, plots
-from grader.selfcheck import check
+from day4 import manifest, metrics, model, outputs, plots
+from day4.selfcheck import check
 
 LAB = manifest.lab()                       # every constant comes from environment.toml
 Q_HOME, KP, KD = LAB.q_home, LAB.kp, LAB.kd

@@ -33,7 +33,7 @@ def repo_root() -> Path:
 @pytest.fixture(scope="module")
 def m():
     """The nominal Panda (servos off), one per test module: a module may change it."""
-    from grader import model
+    from day4 import model
 
     return model.load_model()
 
@@ -43,6 +43,6 @@ def q_home():
     """The seed's Q_HOME with the fingers closed, shape (nv,)."""
     import numpy as np
 
-    from grader import manifest
+    from day4 import manifest
 
     return np.r_[manifest.lab().q_home, 0.0, 0.0]

@@ -16,7 +16,7 @@ import nbformat
 import numpy as np
 import pytest
 
-from grader import selfcheck
+from day4 import selfcheck
 from grader.checks import a01_mj_rne, a02_mass_matrix, registry
 from grader.checks.base import FunctionCheck
 
@@ -420,7 +420,7 @@ def test_notebook_conventions(name):
     nb = _notebook(name)
     code_cells = [c for c in nb.cells if c.cell_type == "code"]
     setup = code_cells[0].source
-    for line in ("from grader.selfcheck import check", "m, d = model.load()",
+    for line in ("from day4.selfcheck import check", "m, d = model.load()",
                  "print(model.describe())"):
         assert line in setup
     for c in code_cells:

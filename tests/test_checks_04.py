@@ -16,7 +16,7 @@ import pytest
 
 matplotlib.use("Agg")
 
-from grader import manifest, model, plots  # noqa: E402
+from day4 import manifest, model, plots  # noqa: E402
 from grader.checks import a04_computed_torque as A  # noqa: E402
 from grader.checks.base import ArtifactCheck, FunctionCheck  # noqa: E402
 
@@ -179,7 +179,7 @@ def test_desired_velocity_without_omega(sol):
 
 
 def test_desired_returning_nothing_is_reported():
-    from grader import selfcheck
+    from day4 import selfcheck
 
     v = selfcheck.run(A.ASSIGNMENT.check("ct_desired"), lambda *a: None)[0]
     assert not v.passed and "wrong kind of value" in v.message, v.message

@@ -14,7 +14,7 @@ import nbformat
 import numpy as np
 import pytest
 
-from grader import harness, model
+from day4 import harness, model
 from grader import reference as R
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from grader import manifest, model
+from day4 import manifest, model
 from grader import reference as R
 from grader.checks import a03_gravity_comp_lab as A
 

@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from grader import manifest, model
+from day4 import manifest, model
 from grader import reference as R
 from grader.checks import a04_computed_torque as A
 

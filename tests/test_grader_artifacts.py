@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from grader import artifacts, manifest, metrics
+from day4 import manifest, metrics
+from grader import artifacts
 from grader.checks import registry
 from grader.checks.base import ArtifactCheck, Assignment, FunctionCheck, Verdict
 

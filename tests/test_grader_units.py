@@ -10,7 +10,8 @@ import nbformat
 import numpy as np
 import pytest
 
-from grader import cli, execute, grade, probe, report, sandbox
+from day4 import probe
+from grader import cli, execute, grade, report, sandbox
 from grader.checks import registry
 from grader.checks.base import FunctionCheck
 from fixtures import lab03
@@ -18,7 +19,7 @@ from fixtures import lab03
 # -- static scan for grader.reference --------------------------------------------
 
 SCAN_CELLS = [
-    (0, "from grader import model, manifest, outputs\nimport grader.selfcheck\nimport grader.model"),
+    (0, "from grader import model, manifest, outputs\nimport day4.selfcheck\nimport day4.model"),
     (1, "from grader import reference as R"),
     (2, 'def gravity_comp_torque(m, d):\n    """Unlike grader.reference, ..."""\n    return R.bias(m, d)'),
     (3, 'import importlib.util, os, grader\n'
@@ -171,7 +172,7 @@ def test_probe_missing_function_and_no_report(tmp_path):
 
 
 def test_probe_run_in_process(tmp_path):
-    """grader.probe.run against a namespace: results, errors, a missing function."""
+    """day4.probe.run against a namespace: results, errors, a missing function."""
     chk = registry.find("pd_torque")
     cases = chk.cases(np.random.default_rng(0), True)
     (tmp_path / "c.json").write_text(json.dumps(cases))
@@ -327,7 +328,8 @@ def test_kernel_argv_wraps_the_kernelspec():
 
 def test_environment_reports_drift(tmp_path, monkeypatch, capsys):
     """A mujoco version other than the pinned one is printed and lands in every report."""
-    from grader import grade, manifest
+    from day4 import manifest
+    from grader import grade
 
     text = manifest.manifest_path().read_text().replace('mujoco = "4.0.1"', 'mujoco = "0.0.1"', 1)
     (tmp_path / "environment.toml").write_text(text)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from grader import manifest, metrics
+from day4 import manifest, metrics
 from grader import reference as R
 
 ROOT = Path(__file__).resolve().parent.parent

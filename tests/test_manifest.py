@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from grader import manifest
+from day4 import manifest
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -1,4 +1,4 @@
-"""grader.metrics (metrics.csv: upsert, atomic, concurrent, corrupt-safe) and grader.gitinfo."""
+"""day4.metrics (metrics.csv: upsert, atomic, concurrent, corrupt-safe) and day4.gitinfo."""
 from __future__ import annotations
 
 import multiprocessing as mp
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from grader import gitinfo, metrics, outputs
+from day4 import gitinfo, metrics, outputs
 
 REPO = Path(__file__).resolve().parent.parent
 HEADER = "run_id,date,day,experiment,git_sha,seed,robot,controller,n_steps,n_runs,metric,value,notes"

@@ -1,4 +1,4 @@
-"""grader.model: find the Panda (wheel or MENAGERIE_PATH), verify it, load it, say how to fix a miss."""
+"""day4.model: find the Panda (wheel or MENAGERIE_PATH), verify it, load it, say how to fix a miss."""
 from __future__ import annotations
 
 import shutil
@@ -7,7 +7,7 @@ from pathlib import Path
 import mujoco
 import pytest
 
-from grader import manifest, model
+from day4 import manifest, model
 
 ROBOT = manifest.model_section()["robot"]
 ASSET_PKG = manifest.model_section()["asset_package"]

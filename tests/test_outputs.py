@@ -1,11 +1,11 @@
-"""grader.outputs: the three rules that decide where a run writes figures and metrics."""
+"""day4.outputs: the three rules that decide where a run writes figures and metrics."""
 from __future__ import annotations
 
 from pathlib import Path
 
 import pytest
 
-from grader import outputs
+from day4 import outputs
 
 
 @pytest.fixture

@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from grader import harness, manifest, model
+from day4 import harness, manifest, model
 from grader import reference as R
 
 

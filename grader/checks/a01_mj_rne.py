@@ -10,7 +10,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from .. import harness, manifest
+from day4 import harness, manifest
 from .base import (
     Assignment,
     Case,

@@ -9,7 +9,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from .. import harness
+from day4 import harness
 from .a01_mj_rne import QD_SCALE, STALE, _home
 from .base import (
     Assignment,

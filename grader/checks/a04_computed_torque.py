@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import harness, manifest
+from day4 import harness, manifest
 from .base import (
     ArtifactCheck,
     Assignment,

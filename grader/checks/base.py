@@ -3,10 +3,10 @@
 A :class:`FunctionCheck` calls one student function at a list of cases and compares each
 result with the reference physics. The *same* object serves both sides:
 
-* in a notebook, ``grader.selfcheck.check(id, fn)`` runs ``cases(rng(0), hidden=False)``
+* in a notebook, ``day4.selfcheck.check(id, fn)`` runs ``cases(rng(0), hidden=False)``
   in the student's kernel and prints feedback at once;
 * the grader draws ``cases(rng(seed), hidden=True)`` with a per-submission seed, sends
-  them to the grading kernel, where only ``call`` runs (``grader.harness``), and compares
+  them to the grading kernel, where only ``call`` runs (``day4.harness``), and compares
   the returned arrays in its own process, where ``expect`` runs.
 
 ``call`` is harness code (builds model and data, calls the student function); it never
@@ -175,7 +175,7 @@ def compare_arrays(
 
 
 def tolerances() -> tuple[float, float]:
-    from .. import manifest
+    from day4 import manifest
 
     th = manifest.thresholds()
     return th["rtol"], th["atol"]

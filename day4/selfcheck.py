@@ -12,8 +12,8 @@ from typing import Callable
 
 import numpy as np
 
-from .checks import registry
-from .checks.base import FunctionCheck, ResultError, Verdict
+from grader.checks import registry
+from grader.checks.base import FunctionCheck, ResultError, Verdict
 
 GRADING_ENV = "DAY4_GRADING"
 

@@ -3,7 +3,7 @@
 The grader appends one cell per :class:`~grader.checks.base.FunctionCheck` to the
 executed notebook, in the same kernel::
 
-    __import__("grader.probe").probe.run("gc_torque", CASES_JSON, OUT_BASE, globals())
+    __import__("day4.probe").probe.run("gc_torque", CASES_JSON, OUT_BASE, globals())
 
 :func:`run` looks the student's function up by name in the notebook's namespace, calls
 ``check.call(fn, case)`` (harness code, never the reference) for every case and writes
@@ -41,7 +41,7 @@ def run(check_id: str, cases_path: str, out_base: str, namespace: dict[str, Any]
     """Call the student's function for every case of ``check_id``; write arrays and errors."""
     import numpy as np
 
-    from .checks import registry
+    from grader.checks import registry
 
     report: dict[str, Any] = {"check": check_id, "missing": None, "errors": {}, "n_cases": 0}
     arrays: dict[str, np.ndarray] = {}
@@ -73,5 +73,5 @@ def run(check_id: str, cases_path: str, out_base: str, namespace: dict[str, Any]
 
 def cell_source(check_id: str, cases_path: str, out_base: str) -> str:
     """The probe cell's code (one line; no names left in the student's namespace)."""
-    return (f"__import__('grader.probe').probe.run({check_id!r}, {cases_path!r}, "
+    return (f"__import__('day4.probe').probe.run({check_id!r}, {cases_path!r}, "
             f"{out_base!r}, globals())")

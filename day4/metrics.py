@@ -208,7 +208,7 @@ def log_row(
 
     The row with the same ``(run_id, git_sha, metric)`` is replaced in place; otherwise the
     row is appended. ``date`` defaults to today (ISO), ``git_sha`` to
-    :func:`grader.gitinfo.short_sha`, ``path`` to :func:`grader.outputs.metrics_path`.
+    :func:`day4.gitinfo.short_sha`, ``path`` to :func:`day4.outputs.metrics_path`.
     """
     for name, v in (("run_id", run_id), ("experiment", experiment), ("metric", metric)):
         if not str(v).strip():
