@@ -13,7 +13,8 @@ import os
 import subprocess
 from pathlib import Path
 
-GIT_DIR_ENV = "DAY4_GIT_DIR"   # the grader points this at the submission's checkout
+GIT_DIR_ENV = "DAY4_GIT_DIR"   # a checkout to ask instead of the cwd
+GIT_SHA_ENV = "DAY4_GIT_SHA"   # the grader passes the submission's HEAD (its kernel sees no .git)
 NOGIT = "nogit"
 _TIMEOUT_S = 10.0
 
@@ -35,6 +36,9 @@ def short_sha(cwd: str | os.PathLike | None = None) -> str:
 
     ``cwd`` defaults to the current directory. Returns ``"nogit"`` instead of raising.
     """
+    given = os.environ.get(GIT_SHA_ENV)
+    if given:
+        return given if given == NOGIT or all(c in "0123456789abcdef" for c in given) else NOGIT
     where = os.environ.get(GIT_DIR_ENV) or cwd or Path.cwd()
     proc = _git(["rev-parse", "--short", "HEAD"], where)
     if proc is None or proc.returncode != 0:

@@ -1,25 +1,27 @@
-"""Kernel side of a graded function check: call the student's function at hidden cases.
+"""Kernel side of the graded function checks: call the student's functions at the grader's cases.
 
-The grader appends one cell per :class:`~grader.checks.base.FunctionCheck` to the
-executed notebook, in the same kernel::
+After the notebook's own cells, the grader runs **one** probe cell in the same kernel::
 
-    __import__("day4.probe").probe.run("gc_torque", CASES_JSON, OUT_BASE, globals())
+    __import__('day4.probe').probe.run_all(CASES_JSON, globals())
 
-:func:`run` looks the student's function up by name in the notebook's namespace, calls
-``check.call(fn, case)`` (harness code, never the reference) for every case and writes
+``CASES_JSON`` maps each check id to its list of cases (inputs only: the grader keeps the
+expected results). :func:`run_all` looks each student function up by name in the notebook's
+namespace, calls it through the check's runtime ``call`` (``day4.exercises``: harness code,
+no reference physics) for every case, and publishes one evidence record per check as soon as
+it is done (so a check that hangs or kills the kernel costs only itself):
+``{"kind": "probe", "check", "n_cases", "missing", "errors", "npz"}`` — the raw result arrays
+``case{i}_out{j}`` as an uncompressed ``.npz`` and per-case exceptions (type and message).
 
-* ``OUT_BASE.npz`` — the raw result arrays, ``case{i}_out{j}`` (float64);
-* ``OUT_BASE.json`` — per-case errors (exception type and message) or a missing function.
-
-The grader reads both with ``allow_pickle=False``, validates every array and compares it
-with its own reference; nothing this module writes is taken as a verdict.
+The grader validates every array and compares it with its own reference in its own process;
+nothing this module sends is taken as a verdict.
 """
 from __future__ import annotations
 
 import copy
 import json
-import os
 from typing import Any
+
+from . import evidence
 
 MAX_MESSAGE = 600  # characters of an exception message kept for the report
 
@@ -34,44 +36,40 @@ def _describe(exc: BaseException) -> dict[str, str]:
     msg = str(exc)
     if len(msg) > MAX_MESSAGE:
         msg = msg[:MAX_MESSAGE] + "…"
-    return {"type": type(exc).__name__, "message": msg}
+    return {"type": type(exc).__name__[:80], "message": msg}
 
 
-def run(check_id: str, cases_path: str, out_base: str, namespace: dict[str, Any]) -> None:
-    """Call the student's function for every case of ``check_id``; write arrays and errors."""
-    import numpy as np
+def call_check(check_id: str, cases: list[dict], namespace: dict[str, Any]) -> dict:
+    """The evidence record of one check: results as npz, errors per case, or a missing function."""
+    from . import exercises
 
-    from grader.checks import registry
-
-    report: dict[str, Any] = {"check": check_id, "missing": None, "errors": {}, "n_cases": 0}
-    arrays: dict[str, np.ndarray] = {}
-    try:
-        chk = registry.find(check_id)
-        fn = namespace.get(chk.function)
-        with open(cases_path, encoding="utf-8") as f:
-            cases = json.load(f)
-        report["n_cases"] = len(cases)
-        if not callable(fn):
-            report["missing"] = missing_message(chk.function)
-        else:
-            for i, case in enumerate(cases):
-                try:
-                    result = chk.call(fn, copy.deepcopy(case))
-                    for j, a in enumerate(result):
-                        arrays[f"case{i}_out{j}"] = np.asarray(a, dtype=float)
-                except KeyboardInterrupt:
-                    raise  # the grader's timeout: let the cell end
-                except BaseException as exc:  # SystemExit too: the student's, reported
-                    report["errors"][str(i)] = _describe(exc)
-    finally:
-        np.savez(out_base + ".npz", **arrays)
-        tmp = out_base + ".json.tmp"
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(report, f)
-        os.replace(tmp, out_base + ".json")
+    chk = exercises.find(check_id)
+    record: dict[str, Any] = {"kind": "probe", "check": check_id, "n_cases": len(cases),
+                              "missing": None, "errors": {}, "npz": ""}
+    fn = namespace.get(chk.function)
+    if not callable(fn):
+        record["missing"] = missing_message(chk.function)
+        return record
+    arrays = {}
+    for i, case in enumerate(cases):
+        try:
+            result = chk.call(fn, copy.deepcopy(case))
+            for j, a in enumerate(result):
+                arrays[f"case{i}_out{j}"] = a
+        except KeyboardInterrupt:
+            raise  # the grader's timeout: let the cell end
+        except BaseException as exc:  # SystemExit too: the student's, reported
+            record["errors"][str(i)] = _describe(exc)
+    record["npz"] = evidence.encode_arrays(arrays)
+    return record
 
 
-def cell_source(check_id: str, cases_path: str, out_base: str) -> str:
-    """The probe cell's code (one line; no names left in the student's namespace)."""
-    return (f"__import__('day4.probe').probe.run({check_id!r}, {cases_path!r}, "
-            f"{out_base!r}, globals())")
+def run_all(cases_json: str, namespace: dict[str, Any]) -> None:
+    """Probe every check in ``cases_json`` (``{check_id: [case, ...]}``), in order."""
+    for check_id, cases in json.loads(cases_json).items():
+        evidence.publish(call_check(check_id, cases, namespace))
+
+
+def cell_source(cases: dict[str, list[dict]]) -> str:
+    """The probe cell's code (one line; leaves no names in the student's namespace)."""
+    return f"__import__('day4.probe').probe.run_all({json.dumps(cases)!r}, globals())"

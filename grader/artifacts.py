@@ -60,7 +60,8 @@ class Context:
     expected: dict[str, list[Result]]               # reference results, same order
     student: dict[str, list[Result | None]]         # the probe's results (None: failed)
     student_errors: dict[str, dict[int, str]]       # case index → what went wrong
-    output_dir: Path                                # the kernel's DAY4_OUTPUT_DIR
+    files: dict                                     # "figures/x.png" → evidence.WorkFile | reason
+    work: Path                                      # the kernel's cwd and DAY4_OUTPUT_DIR
     started: float                                  # epoch s, before the kernel started
     savefig: list[dict] = field(default_factory=list)
     metrics_log: list[dict] = field(default_factory=list)
@@ -204,46 +205,39 @@ def _tolerance(ctx: Context, reference: np.ndarray) -> float:
     return th.get("traj_rtol", 1e-6) * float(np.max(np.abs(reference))) + th.get("atol", 1e-8)
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _figure(chk: ArtifactCheck, ctx: Context) -> Verdict:
     p = chk.params
     rel = f"figures/{p['file']}"
-    path = ctx.output_dir / "figures" / p["file"]
-    if not path.is_file():
+    f = ctx.files.get(rel, "missing")
+    if f == "missing":
         return Verdict(False, f"{rel} was not written{ctx.hint}")
-    st = path.stat()
-    if st.st_size > MAX_PNG_BYTES:
-        return Verdict(False, f"{rel} is {st.st_size / 1e6:.0f} MB — not a plausible PNG")
+    if isinstance(f, str):
+        return Verdict(False, f)
     try:
         from PIL import Image
 
-        with Image.open(path) as im:
+        with Image.open(io.BytesIO(f.data)) as im:
             if im.format != "PNG":
                 return Verdict(False, f"{rel} is not a PNG (it decodes as {im.format})")
+            if im.width * im.height > 40_000_000:
+                return Verdict(False, f"{rel} is {im.width}×{im.height} pixels — not a plausible figure")
             im.load()
             grey = np.asarray(im.convert("L"), dtype=float)
     except Exception as exc:
         return Verdict(False, f"{rel} does not decode as an image ({type(exc).__name__}: {exc})")
     if grey.size == 0 or float(grey.std()) < BLANK_STD:
         return Verdict(False, f"{rel} is blank (one flat colour)")
-    if st.st_mtime < ctx.started - 0.05:
+    if f.mtime < ctx.started - 0.05:
         return Verdict(False, f"{rel} was not written during this run (it is older than the run: a "
                               f"stale or copied file){ctx.hint}")
-    target = os.path.realpath(path)
+    target = os.path.join(str(ctx.work), "figures", p["file"])
     caps = [r for r in ctx.savefig if isinstance(r.get("path"), str)
-            and os.path.realpath(r["path"]) == target]
+            and os.path.normpath(r["path"]) == os.path.normpath(target)]
     if not caps:
         return Verdict(False, f"{rel} was not saved with savefig during this run (a copied or "
                               f"pre-existing file?) — save it with fig.savefig(outputs.figure_path(...))")
     cap = caps[-1]
-    if cap.get("sha256") != _sha256(path):
+    if cap.get("sha256") != hashlib.sha256(f.data).hexdigest():
         return Verdict(False, f"{rel} changed after it was saved with savefig (overwritten or "
                               f"copied over?)")
     lines: dict[str, dict] = {}
@@ -260,10 +254,8 @@ def _figure(chk: ArtifactCheck, ctx: Context) -> Verdict:
                             f"{', '.join(sorted(lines)) or 'no gids'})")
             continue
         scales.add(str(line.get("yscale")))
-        try:
-            x = np.asarray(line.get("x"), dtype=float)
-            y = np.asarray(line.get("y"), dtype=float)
-        except (TypeError, ValueError):
+        x, y = line.get("x"), line.get("y")
+        if x is None or y is None:
             problems.append(f"series {gid}: its data are not numbers")
             continue
         if x.shape != x_ref.shape or y.shape != y_ref.shape:
@@ -295,18 +287,17 @@ def _metrics(chk: ArtifactCheck, ctx: Context) -> Verdict:
     from day4 import gitinfo, metrics
 
     p = chk.params
-    path = ctx.output_dir / "metrics" / "metrics.csv"
     rel = "metrics/metrics.csv"
-    if not path.is_file():
+    f = ctx.files.get(rel, "missing")
+    if f == "missing":
         return Verdict(False, f"{rel} was not written{ctx.hint}")
+    if isinstance(f, str):
+        return Verdict(False, f)
     try:
-        raw = path.read_bytes()
-        if len(raw) > 10 * 1024 * 1024:
-            return Verdict(False, f"{rel} is implausibly large ({len(raw) / 1e6:.0f} MB)")
-        text = raw.decode("utf-8")
+        text = f.data.decode("utf-8")
         reader = csv.reader(io.StringIO(text, newline=""))
         header = next(reader, None)
-        body = [r for r in reader if r]
+        body = [r for r, _ in zip(reader, range(10_000)) if r]
     except (UnicodeDecodeError, csv.Error) as exc:
         return Verdict(False, f"{rel} is not a readable CSV ({exc})")
     if header is None or tuple(header) != tuple(metrics.COLUMNS):

@@ -1,4 +1,7 @@
-"""``python -m grader SUBMISSION... [--json FILE] [--html DIR] [--gradebook FILE] [-j N]``
+"""``python -m grader SUBMISSION... [--json FILE] [--html DIR] [--gradebook FILE] [--gradescope FILE] [-j N]``
+
+``python -m grader gradescope OUT.zip --assignment NAME`` builds a Gradescope autograder
+(:mod:`grader.gradescope`).
 
 SUBMISSION is a notebook, a folder of notebooks, or a folder of student folders. The
 student id is the student folder's name; a bare notebook's student is its parent folder
@@ -105,7 +108,11 @@ def _missing_report(sub: Submission):
 
 
 def _grade_one(args):
-    notebook, student, options = args
+    notebook, student, options = args[:3]
+    if len(args) > 3:  # --assignment: the assignment is fixed, whatever the notebook says
+        from .gradescope import pinned
+
+        return pinned(notebook, student, args[3], options)
     from .grade import grade_notebook
 
     return grade_notebook(notebook, student, options)
@@ -125,8 +132,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, metavar="FILE", help="write the full results as JSON")
     p.add_argument("--html", type=Path, metavar="DIR", help="write one feedback page per submission")
     p.add_argument("--gradebook", type=Path, metavar="FILE",
-                   help="CSV: a row per student, a column per check (default with --html and "
-                        "several submissions: DIR/gradebook.csv)")
+                   help="CSV: a row per student, a column per assignment total and per check "
+                        "(default with --html and several submissions: DIR/gradebook.csv)")
+    p.add_argument("--gradescope", type=Path, metavar="FILE",
+                   help="write Gradescope's results.json for the graded submission(s)")
+    p.add_argument("--assignment", metavar="NAME",
+                   help="grade every notebook as this assignment: one whose metadata or file name "
+                        "names another is a failure with that reason")
+    p.add_argument("--secret-file", type=Path, metavar="PATH",
+                   help="the hidden-case secret (default: $DAY4_SECRET / $DAY4_SECRET_FILE, else "
+                        "[grading] seed_salt)")
+    p.add_argument("--no-sandbox", action="store_true",
+                   help="run the kernel without the grading sandbox (debugging only)")
     p.add_argument("-j", "--jobs", type=int, default=1, metavar="N",
                    help="grade N submissions in parallel (each in its own process and kernel)")
     p.add_argument("--seed", type=int, help="override the per-submission hidden-case seed")
@@ -145,6 +162,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["gradescope"]:
+        from . import gradescope
+
+        return gradescope.main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.jobs < 1:
@@ -157,9 +179,19 @@ def main(argv: list[str] | None = None) -> int:
         subs, empty = discover(args.submissions)
     except UsageError as exc:
         parser.error(str(exc))
+    if args.assignment and args.assignment not in _known_assignments():
+        parser.error(f"--assignment {args.assignment}: unknown (one of: {', '.join(sorted(_known_assignments()))})")
+    secret = None
+    if args.secret_file:
+        from .gradescope import use_secret
+
+        try:
+            secret = use_secret(args.secret_file)
+        except (OSError, ValueError) as exc:
+            parser.error(f"--secret-file: {exc}")
 
     from . import report as rep
-    from .execute import Limits
+    from .run import Limits
     from .grade import Options
 
     limits = Limits.from_manifest()
@@ -174,8 +206,20 @@ def main(argv: list[str] | None = None) -> int:
     if args.no_fs_sandbox:
         limits = replace(limits, readonly_fs=False)
     options = Options(limits=limits, seed=args.seed, keep=args.keep, keep_figures=args.html is not None)
+    if args.no_sandbox:
+        from dataclasses import fields
 
-    work = [(s.notebook, s.student, options) for s in subs]
+        if "sandbox" in {f.name for f in fields(options)}:
+            options = replace(options, sandbox=False)
+        else:
+            options = replace(options, limits=replace(options.limits, readonly_fs=False))
+    if secret is not None or args.assignment:
+        from .gradescope import with_options
+
+        options = with_options(options, secret=secret, assignment=args.assignment)
+
+    work = [(s.notebook, s.student, options) + ((args.assignment,) if args.assignment else ())
+            for s in subs]
     reports = [_missing_report(s) for s in empty]
     show_progress = len(work) > 1 and not args.quiet and sys.stderr.isatty()
     try:
@@ -195,6 +239,11 @@ def main(argv: list[str] | None = None) -> int:
         gradebook = args.html / "gradebook.csv"
     if gradebook:
         rep.write_gradebook(reports, gradebook)
+    if args.gradescope:
+        from .gradescope import results, write_results
+
+        write_results(results([r for r in reports if r.notebook and Path(r.notebook).suffix == ".ipynb"]
+                              or reports), args.gradescope)
     if any(r.grader_error for r in reports):
         return 2
     return 0 if reports and all(r.passed for r in reports) else 1

@@ -10,7 +10,9 @@
 
   (the name is the innermost ``def`` around the region; outside a def the cell's first
   defined name; else ``"this exercise"``). Lines containing ``### SOLUTION ONLY`` are
-  dropped. Outputs and execution counts are cleared; notebook and cell metadata are kept
+  dropped. In markdown cells every ``<!-- BEGIN SOLUTION -->`` … ``<!-- END SOLUTION -->``
+  region is removed (the recipe stays in the solution; the text around it is the hint).
+  Outputs and execution counts are cleared; notebook and cell metadata are kept
   (except nbclient's per-cell ``execution`` timestamps, which describe the solution run);
 * ``src/day4_grav_comp.py`` from ``solutions/03_gravity_comp_lab.ipynb`` — the seed's
   plain-script deliverable, exported with nbconvert's ``PythonExporter``: cells tagged
@@ -47,6 +49,8 @@ REPO = Path(__file__).resolve().parent.parent
 BEGIN = "### BEGIN SOLUTION"
 END = "### END SOLUTION"
 SOLUTION_ONLY = "### SOLUTION ONLY"
+MD_BEGIN = "<!-- BEGIN SOLUTION -->"   # in markdown cells: a recipe the release leaves out
+MD_END = "<!-- END SOLUTION -->"
 TODO = "# TODO: implement this (see the text above)"
 NO_SCRIPT_TAG = "no-script"
 NOTEBOOK_GLOB = "[0-9][0-9]_*.ipynb"
@@ -153,6 +157,31 @@ def strip_solution(source: str, where: str = "cell") -> str:
     return "\n".join(out)
 
 
+def strip_markdown_solution(source: str, where: str = "cell") -> str:
+    """A markdown cell for the student: every ``<!-- BEGIN SOLUTION -->`` … ``<!-- END
+    SOLUTION -->`` region (markers included) is removed. The solution notebook renders the
+    region (the comments are invisible); the release keeps only the text around it — the
+    idea and the hint, not the line-by-line recipe."""
+    out, pos = [], 0
+    while True:
+        b, e = source.find(MD_BEGIN, pos), source.find(MD_END, pos)
+        if b < 0:
+            if e >= 0:
+                raise ReleaseError(f"{where}: {MD_END!r} without {MD_BEGIN!r}")
+            out.append(source[pos:])
+            break
+        if e < b:
+            raise ReleaseError(f"{where}: {MD_END!r} without {MD_BEGIN!r}" if e >= 0
+                               else f"{where}: {MD_BEGIN!r} has no matching {MD_END!r}")
+        nxt = source.find(MD_BEGIN, b + len(MD_BEGIN))
+        if 0 <= nxt < e:
+            raise ReleaseError(f"{where}: {MD_BEGIN!r} has no matching {MD_END!r}")
+        out.append(source[pos:b])
+        pos = e + len(MD_END)
+    text = "".join(out)
+    return re.sub(r"\n{3,}", "\n\n", text).strip("\n")
+
+
 def student_notebook(nb: nbformat.NotebookNode, name: str = "notebook") -> nbformat.NotebookNode:
     """A copy of ``nb`` with solutions stripped and outputs cleared; metadata kept."""
     nb = copy.deepcopy(nb)
@@ -165,7 +194,10 @@ def student_notebook(nb: nbformat.NotebookNode, name: str = "notebook") -> nbfor
             cell.outputs = []
             cell.execution_count = None
         elif BEGIN in cell.source or END in cell.source:
-            raise ReleaseError(f"{where}: solution markers are only allowed in code cells")
+            raise ReleaseError(f"{where}: solution markers are only allowed in code cells "
+                               f"(markdown uses {MD_BEGIN} … {MD_END})")
+        elif cell.cell_type == "markdown":
+            cell.source = strip_markdown_solution(cell.source, where)
     return nb
 
 

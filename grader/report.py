@@ -33,21 +33,15 @@ def _console(file=None):
 def print_reports(reports: list[SubmissionReport], *, quiet: bool = False, file=None) -> None:
     """A table per submission (check, points, message), then a one-line summary each."""
     from rich.markup import escape
-    from rich.table import Table
+
+    from day4.check import table  # the same table `make check` prints in the student bundle
 
     con = _console(file=file)
     if not quiet:
         for r in reports:
-            t = Table(title=escape(f"{r.student} · {r.assignment} · {Path(r.notebook).name}"),
-                      title_justify="left", show_lines=False, expand=False)
-            t.add_column("", width=1, no_wrap=True)
-            t.add_column("check", no_wrap=True)
-            t.add_column("points", justify="right", no_wrap=True)
-            t.add_column("message", overflow="fold")
-            for c in r.checks:
-                mark = "[green]✓[/]" if c.passed else "[red]✗[/]"
-                t.add_row(mark, escape(c.id), f"{c.points:g}/{c.max_points:g}", escape(c.message))
-            con.print(t)
+            con.print(table(f"{r.student} · {r.assignment} · {Path(r.notebook).name}",
+                            [(c.passed, c.id, f"{c.points:g}/{c.max_points:g}", c.message)
+                             for c in r.checks]))
             for e in r.errors[:8]:
                 con.print(f"  [yellow]![/] {escape(e.splitlines()[0] if e else e)}")
             if len(r.errors) > 8:
@@ -84,11 +78,33 @@ def _csv_safe(s: str) -> str:
     return "'" + s if s[:1] in ("=", "+", "-", "@", "\t", "\r") else s
 
 
+TOTAL = "total"   # the per-assignment total column is "<assignment>:total"
+
+
+def _best_per_assignment(reports: list[SubmissionReport], student: str) -> tuple[dict[str, SubmissionReport], list[str]]:
+    """One report per assignment for ``student`` (the best when there are several), and flags."""
+    flags: list[str] = []
+    best: dict[str, SubmissionReport] = {}
+    for r in (r for r in reports if r.student == student):
+        if r.assignment in best:
+            flags.append(f"{r.assignment}: several notebooks, the best counted")
+            if r.score <= best[r.assignment].score:
+                continue
+        best[r.assignment] = r
+    return best, flags
+
+
 def gradebook_rows(reports: Iterable[SubmissionReport]) -> tuple[list[str], list[list[str]]]:
-    """Header and rows: one row per student, one column per check (points), totals."""
+    """Header and rows: one row per student; per assignment a total column
+    (``<assignment>:total``) then one column per check (points); the overall total, max, flags.
+    A student with no notebook for an assignment has empty cells there."""
     reports = list(reports)
     columns: list[tuple[str, str]] = []
     for r in sorted(reports, key=lambda r: r.assignment):
+        if not r.assignment:
+            continue
+        if (r.assignment, TOTAL) not in columns:
+            columns.append((r.assignment, TOTAL))
         for c in r.checks:
             if c.max_points > 0 and (r.assignment, c.id) not in columns:
                 columns.append((r.assignment, c.id))
@@ -97,16 +113,10 @@ def gradebook_rows(reports: Iterable[SubmissionReport]) -> tuple[list[str], list
     header = ["student"] + [f"{a}:{cid}" for a, cid in columns] + ["total", "max", "flags"]
     rows = []
     for s in students:
-        flags = []
-        best: dict[str, SubmissionReport] = {}   # one notebook per assignment: the best one
-        for r in (r for r in reports if r.student == s):
-            if r.assignment in best:
-                flags.append(f"{r.assignment}: several notebooks, the best counted")
-                if r.score <= best[r.assignment].score:
-                    continue
-            best[r.assignment] = r
+        best, flags = _best_per_assignment(reports, s)   # one notebook per assignment: the best one
         mine = list(best.values())
         points = {(r.assignment, c.id): c.points for r in mine for c in r.checks}
+        points.update({(r.assignment, TOTAL): r.score for r in mine})
         total = sum(r.score for r in mine)
         maxi = sum(r.max_score for r in mine)
         for r in mine:
@@ -114,7 +124,7 @@ def gradebook_rows(reports: Iterable[SubmissionReport]) -> tuple[list[str], list
                 flags.append(f"{r.assignment}: grader error")
             for c in r.checks:
                 if c.max_points == 0 and not c.passed:
-                    flags.append(f"{r.assignment}: {c.id}")
+                    flags.append(f"{r.assignment + ': ' if r.assignment else ''}{c.id}")
         row = [_csv_safe(s)] + [f"{points[k]:g}" if k in points else "" for k in columns]
         row += [f"{total:g}", f"{maxi:g}", _csv_safe("; ".join(flags))]
         rows.append(row)
@@ -232,6 +242,7 @@ def write_html(reports: list[SubmissionReport], folder: Path) -> list[Path]:
     env = _env()
     page_t, index_t = env.get_template("submission.html.j2"), env.get_template("index.html.j2")
     pages, entries, used = [], [], set()
+    hrefs: dict[int, str] = {}
     for r in reports:
         base = _slug(f"{r.student}-{r.assignment}")
         slug, n = base, 1
@@ -259,7 +270,21 @@ def write_html(reports: list[SubmissionReport], folder: Path) -> list[Path]:
         page.write_text(page_t.render(r=r, figures=figures), encoding="utf-8")
         pages.append(page)
         entries.append({"r": r, "href": page.name})
-    (folder / "index.html").write_text(index_t.render(entries=entries), encoding="utf-8")
+        hrefs[id(r)] = page.name
+    assignments = sorted({r.assignment for r in reports if r.assignment})
+    students = []
+    for s in sorted({r.student for r in reports}):
+        best, flags = _best_per_assignment(reports, s)
+        cells = [{"a": a, "r": best.get(a), "href": hrefs.get(id(best[a])) if a in best else None}
+                 for a in assignments]
+        others = [{"r": r, "href": hrefs[id(r)]} for r in reports
+                  if r.student == s and (not r.assignment or best.get(r.assignment) is not r)]
+        students.append({"name": s, "cells": cells, "others": others, "flags": flags,
+                         "total": sum(r.score for r in best.values()),
+                         "max": sum(r.max_score for r in best.values())})
+    (folder / "index.html").write_text(
+        index_t.render(entries=entries, students=students, assignments=assignments,
+                       gradebook=(folder / "gradebook.csv").name), encoding="utf-8")
     return pages
 
 

@@ -1,4 +1,6 @@
-"""01 — the equation of motion with ``mj_rne``: exercises and checks.
+"""01 — the equation of motion with ``mj_rne``: exercises, cases, reference, mistakes.
+
+The runtime half (``call``, ``compare``) is ``day4.exercises.a01``.
 
 Every student function receives ``d`` as it looks after you assign ``d.qpos``/``d.qvel``
 yourself (``harness.unforwarded_data``): the state is new, everything computed from it
@@ -11,16 +13,8 @@ import mujoco
 import numpy as np
 
 from day4 import harness, manifest
-from .base import (
-    Assignment,
-    Case,
-    Exercise,
-    FunctionCheck,
-    Verdict,
-    as_result,
-    compare_arrays,
-    tolerances,
-)
+from day4.exercises.a01 import STALE, data as _data  # noqa: F401  (a02 imports STALE from here)
+from .base import Assignment, Case, Exercise, Lazy, function_check
 
 NAME = "01_mj_rne"
 QD_SCALE = 2.0    # rad/s: hidden and self-check velocities are uniform in ±QD_SCALE
@@ -69,11 +63,6 @@ def _cases(with_qdd: bool, default_qd: float):
     return cases
 
 
-def _data(case: Case) -> tuple[mujoco.MjModel, mujoco.MjData]:
-    m = harness.fresh_model()
-    return m, harness.unforwarded_data(m, case["q"], case["qd"])
-
-
 def _run_mistake(mistake, case: Case) -> np.ndarray:
     """What a mistaken implementation returns on the same input the student's got."""
     m, d = _data(case)
@@ -118,16 +107,7 @@ def _id_qacc_before_forward(m, d, qacc):
     return out + m.dof_armature * qacc
 
 
-STALE = ("stale state: d.qpos/d.qvel were set but nothing was computed for them — call "
-         "mujoco.mj_forward(m, d) first (your values are those of the previous state)")
-
-
 # --- bias_forces ----------------------------------------------------------------
-
-def _bias_call(fn, case: Case):
-    m, d = _data(case)
-    return as_result(fn(m, d))
-
 
 def _bias_expect(case: Case):
     from .. import reference as R
@@ -135,29 +115,18 @@ def _bias_expect(case: Case):
     return (R.bias(harness.fresh_model(), case["q"], case["qd"]),)
 
 
-def _bias_compare(case: Case, exp, got) -> Verdict:
+def _bias_alternatives(case: Case, expected=None) -> Lazy:
     from .. import reference as R
 
-    rtol, atol = tolerances()
     m = harness.fresh_model()
-    return compare_arrays(
-        case, exp[0], got[0], what="bias C(q, q̇)q̇ + g(q)", unit="N·m", rtol=rtol, atol=atol,
-        diagnoses=(
-            (STALE, lambda c: _run_mistake(_bias_no_forward, c)),
-            (STALE, lambda c: _run_mistake(_rne_no_forward, c)),
-            ("gravity only — the bias also holds the Coriolis/centrifugal term C(q, q̇)q̇; "
-             "keep d.qvel as given", lambda c: R.gravity(m, c["q"])),
-        ),
-    )
+    return Lazy({
+        "stale_qfrc_bias": lambda: _run_mistake(_bias_no_forward, case),
+        "stale_rne": lambda: _run_mistake(_rne_no_forward, case),
+        "gravity_only": lambda: R.gravity(m, case["q"]),
+    })
 
 
 # --- gravity_forces -------------------------------------------------------------
-
-def _grav_call(fn, case: Case):
-    m, d = _data(case)
-    g = as_result(fn(m, d))
-    return g + (d.qvel.copy(),)
-
 
 def _grav_expect(case: Case):
     from .. import reference as R
@@ -165,38 +134,18 @@ def _grav_expect(case: Case):
     return (R.gravity(harness.fresh_model(), case["q"]), np.array(case["qd"], float))
 
 
-def _grav_compare(case: Case, exp, got) -> Verdict:
+def _grav_alternatives(case: Case, expected=None) -> Lazy:
     from .. import reference as R
 
-    rtol, atol = tolerances()
     m = harness.fresh_model()
-    v = compare_arrays(
-        case, exp[0], got[0], what="gravity g(q)", unit="N·m", rtol=rtol, atol=atol,
-        diagnoses=(
-            ("the velocity is still in: that is the whole bias C(q, q̇)q̇ + g(q); gravity "
-             "alone is the bias at q̇ = 0 — zero d.qvel (on a scratch MjData) first",
-             lambda c: R.bias(m, c["q"], c["qd"])),
-            (STALE, lambda c: _run_mistake(_gravity_no_forward, c)),
-            (STALE, lambda c: _run_mistake(_bias_no_forward, c)),
-        ),
-    )
-    if not v.passed:
-        return v
-    qvel_after = got[1]
-    if qvel_after.shape != exp[1].shape or not np.array_equal(qvel_after, exp[1]):
-        dq = float(np.max(np.abs(qvel_after - exp[1]))) if qvel_after.shape == exp[1].shape else np.nan
-        return Verdict(False, f"g(q) is right, but you changed d.qvel (max |Δq̇| {dq:.3g} rad/s) "
-                              "— restore it or use a scratch MjData: the caller's state is not "
-                              "yours to change")
-    return v
+    return Lazy({
+        "with_velocity": lambda: R.bias(m, case["q"], case["qd"]),
+        "stale_rne": lambda: _run_mistake(_gravity_no_forward, case),
+        "stale_qfrc_bias": lambda: _run_mistake(_bias_no_forward, case),
+    })
 
 
 # --- inverse_dynamics -----------------------------------------------------------
-
-def _id_call(fn, case: Case):
-    m, d = _data(case)
-    return as_result(fn(m, d, np.array(case["qdd"], float)))
-
 
 def _id_expect(case: Case):
     from .. import reference as R
@@ -213,41 +162,24 @@ def eom_residual(case: Case, tau: np.ndarray) -> float:
     return float(np.max(np.abs(R.mass_matrix(m, q) @ qdd + R.bias(m, q, qd) - tau)))
 
 
-def _id_compare(case: Case, exp, got) -> Verdict:
+def _id_alternatives(case: Case, expected=None) -> Lazy:
     from .. import reference as R
 
-    rtol, atol = tolerances()
     m = harness.fresh_model()
-    v = compare_arrays(
-        case, exp[0], got[0], what="inverse dynamics τ", unit="N·m", rtol=rtol, atol=atol,
-        diagnoses=(
-            ("armature forgotten: mj_rne(flg_acc=1) excludes it — add armature ⊙ q̈ "
-             "(m.dof_armature * qacc)",
-             lambda c: R.rne(m, c["q"], c["qd"], c["qdd"])),
-            (STALE, lambda c: _run_mistake(_id_no_forward, c)),
-            ("d.qacc was set before mj_forward, which overwrites it with the forward-dynamics "
-             "acceleration — set d.qacc after mj_forward",
-             lambda c: _run_mistake(_id_qacc_before_forward, c)),
-            ("joint damping added: it is a passive force MuJoCo applies on its own, not part "
-             "of M q̈ + C q̇ + g",
-             lambda c: exp[0] + m.dof_damping * np.array(c["qd"])),
-            ("the velocity terms are missing: τ needs C(q, q̇)q̇ too — keep d.qvel as given",
-             lambda c: R.inverse_dynamics(m, c["q"], np.zeros(m.nv), c["qdd"])),
-        ),
-    )
-    if got[0].shape == exp[0].shape and np.all(np.isfinite(got[0])):
-        v = Verdict(v.passed, f"{v.message} EOM residual max |M q̈ + C q̇ + g − τ| = "
-                              f"{eom_residual(case, got[0]):.2g} N·m.")
-    return v
+    tau = lambda: (expected[0] if expected is not None else _id_expect(case)[0])  # noqa: E731
+    return Lazy({
+        "no_armature": lambda: R.rne(m, case["q"], case["qd"], case["qdd"]),
+        "stale": lambda: _run_mistake(_id_no_forward, case),
+        "qacc_overwritten": lambda: _run_mistake(_id_qacc_before_forward, case),
+        "damping_added": lambda: tau() + m.dof_damping * np.array(case["qd"]),
+        "no_velocity": lambda: R.inverse_dynamics(m, case["q"], np.zeros(m.nv), case["qdd"]),
+    })
 
 
 CHECKS = (
-    FunctionCheck("rne_bias", "bias forces C(q, q̇)q̇ + g(q)", 3,
-                  "bias_forces", _cases(False, 0.0), _bias_call, _bias_expect, _bias_compare),
-    FunctionCheck("gravity", "gravity g(q) alone, d.qvel untouched", 2,
-                  "gravity_forces", _cases(False, 1.0), _grav_call, _grav_expect, _grav_compare),
-    FunctionCheck("inverse_dynamics", "inverse dynamics M q̈ + C q̇ + g, armature included", 3,
-                  "inverse_dynamics", _cases(True, 0.5), _id_call, _id_expect, _id_compare),
+    function_check("rne_bias", 3, _cases(False, 0.0), _bias_expect, _bias_alternatives),
+    function_check("gravity", 2, _cases(False, 1.0), _grav_expect, _grav_alternatives),
+    function_check("inverse_dynamics", 3, _cases(True, 0.5), _id_expect, _id_alternatives),
 )
 
 ASSIGNMENT = Assignment(NAME, "The equation of motion with mj_rne", EXERCISES, CHECKS)

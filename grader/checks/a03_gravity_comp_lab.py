@@ -1,19 +1,23 @@
-"""03 — the gravity-compensation lab: exercises and checks."""
+"""03 — the gravity-compensation lab: exercises, cases, reference, mistakes, artifacts.
+
+The runtime half (``call``, ``compare``) is ``day4.exercises.a03``. Gravity compensation
+is graded against two references: the notebook's full bias C(q, q̇)q̇ + g(q) (``expect``)
+and the textbook's g(q) alone (``alternatives(...)["gravity_only"]``); either passes.
+"""
 from __future__ import annotations
 
 import numpy as np
 
 from day4 import harness, manifest
 from .base import (
+    THIN,
     ArtifactCheck,
     Assignment,
     Case,
     Exercise,
-    FunctionCheck,
-    Verdict,
-    as_result,
-    compare_arrays,
-    tolerances,
+    Lazy,
+    function_check,
+    traj_tolerance,
 )
 
 NAME = "03_gravity_comp_lab"
@@ -63,12 +67,6 @@ def _gc_cases(rng: np.random.Generator, hidden: bool) -> list[Case]:
     return cases
 
 
-def _gc_call(fn, case: Case):
-    m = harness.fresh_model()
-    d = harness.forwarded_data(m, case["q"], case["qd"])
-    return as_result(fn(m, d))
-
-
 def _gc_expect(case: Case):
     from .. import reference as R
 
@@ -76,18 +74,10 @@ def _gc_expect(case: Case):
     return (R.bias(m, case["q"], case["qd"])[:ARM],)
 
 
-def _gc_compare(case: Case, exp, got) -> Verdict:
+def _gc_alternatives(case: Case, expected=None) -> Lazy:
     from .. import reference as R
 
-    rtol, atol = tolerances()
-    m = harness.fresh_model()
-    return compare_arrays(
-        case, exp[0], got[0], what="gravity-comp torque", unit="N·m", rtol=rtol, atol=atol,
-        diagnoses=(
-            ("gravity only — qfrc_bias also holds C(q, q̇)q̇; compensate the whole bias",
-             lambda c: R.gravity(m, c["q"])[:ARM]),
-        ),
-    )
+    return Lazy({"gravity_only": lambda: R.gravity(harness.fresh_model(), case["q"])[:ARM]})
 
 
 # --- pd_torque --------------------------------------------------------------
@@ -106,28 +96,21 @@ def _pd_cases(rng: np.random.Generator, hidden: bool) -> list[Case]:
     return cases
 
 
-def _pd_call(fn, case: Case):
-    a = {k: np.array(case[k]) for k in ("q", "qd", "q_des", "kp", "kd")}
-    return as_result(fn(a["q"], a["qd"], a["q_des"], a["kp"], a["kd"]))
+def _pd_args(case: Case) -> dict:
+    return {k: np.array(case[k]) for k in ("q", "qd", "q_des", "kp", "kd")}
 
 
 def _pd_expect(case: Case):
-    a = {k: np.array(case[k]) for k in ("q", "qd", "q_des", "kp", "kd")}
+    a = _pd_args(case)
     return (a["kp"] * (a["q_des"] - a["q"]) - a["kd"] * a["qd"],)
 
 
-def _pd_compare(case: Case, exp, got) -> Verdict:
-    rtol, atol = tolerances()
-    a = {k: np.array(case[k]) for k in ("q", "qd", "q_des", "kp", "kd")}
-    return compare_arrays(
-        case, exp[0], got[0], what="PD torque", unit="N·m", rtol=rtol, atol=atol,
-        diagnoses=(
-            ("the damping term has the wrong sign: it must oppose q̇ (− Kd q̇)",
-             lambda c: a["kp"] * (a["q_des"] - a["q"]) + a["kd"] * a["qd"]),
-            ("the error is q − q_des; use q_des − q so the torque pulls toward the target",
-             lambda c: a["kp"] * (a["q"] - a["q_des"]) - a["kd"] * a["qd"]),
-        ),
-    )
+def _pd_alternatives(case: Case, expected=None) -> Lazy:
+    a = _pd_args(case)
+    return Lazy({
+        "damping_sign": lambda: a["kp"] * (a["q_des"] - a["q"]) + a["kd"] * a["qd"],
+        "error_sign": lambda: a["kp"] * (a["q"] - a["q_des"]) - a["kd"] * a["qd"],
+    })
 
 
 # --- run_controller ---------------------------------------------------------
@@ -156,12 +139,6 @@ def _run_cases(use_gc: bool, payload: bool):
     return cases
 
 
-def _run_call(fn, case: Case):
-    kw = dict(q_home=np.array(case["q_home"]), kp=np.array(case["kp"]), kd=np.array(case["kd"]),
-              payload_mass=case["payload_mass"], duration=case["duration"])
-    return as_result(fn(case["use_grav_comp"], case["push_force"], **kw), 2)
-
-
 def _ref_kwargs(case: Case) -> dict:
     return dict(push_force=case["push_force"], q_home=case["q_home"], kp=case["kp"],
                 kd=case["kd"], payload_mass=case["payload_mass"], duration=case["duration"])
@@ -173,58 +150,27 @@ def _run_expect(case: Case):
     return R.run_controller(case["use_grav_comp"], **_ref_kwargs(case))
 
 
-def traj_tolerance(err_ref: np.ndarray) -> float:
-    """Trajectory tolerance (rad): a fraction of the reference's own excursion.
-
-    Scale-free, so a legitimate variant (gravity-only compensation, mj_forward + mj_rne)
-    passes while a one-step-stale bias (≈10× larger deviation) does not.
-    """
-    th = manifest.thresholds()
-    return th["traj_rtol"] * float(np.max(np.abs(err_ref))) + th["atol"]
-
-
-def _run_compare(case: Case, exp, got) -> Verdict:
+def _run_alternatives(case: Case, expected=None) -> Lazy:
+    """The mistakes' error trajectories at rows ::THIN; g(q)-only compensation in full
+    (a second accepted reference, not a mistake)."""
     from .. import reference as R
 
-    t_ref, e_ref = exp
-    t, e = got
-    if t.shape != t_ref.shape:
-        return Verdict(False, f"t: expected shape {t_ref.shape} (duration / timestep), got {t.shape}")
-    if not np.allclose(t, t_ref, atol=1e-9):
-        return Verdict(False, f"t: expected the start time of each step, k·dt from 0 to "
-                              f"{t_ref[-1]:.3f} s; got {t[0]:.4g} … {t[-1]:.4g} s")
-    atol = traj_tolerance(e_ref)
-    gc = "with" if case["use_grav_comp"] else "without"
     kw = _ref_kwargs(case)
-    diagnoses = (
-        ("the Menagerie servos are still on — disable them (mjDSBL_ACTUATION): with "
-         "ctrl = 0 they pull the arm to q = 0 and fight your controller",
-         lambda c: R.run_controller(c["use_grav_comp"], actuation=True, **kw)[1]),
-        ("qfrc_bias is one step stale — it was read after mj_step; use mj_step1 → set "
-         "torques → mj_step2 so the bias describes the current state",
-         lambda c: R.run_controller(c["use_grav_comp"], stale_bias=True, **kw)[1]),
-        ("use_grav_comp is ignored: gravity comp is on in the run without it, or off in the run with it",
-         lambda c: R.run_controller(not c["use_grav_comp"], **kw)[1]),
-        ("the gravity term has the wrong sign: add + qfrc_bias, it cancels the bias force",
-         lambda c: _flipped(kw)),
-    )
-    v = compare_arrays(case, e_ref, e, what=f"error trajectory {gc} gravity comp", unit="rad",
-                       rtol=0.0, atol=atol, diagnoses=diagnoses)
-    if not v.passed and case["use_grav_comp"] and e.shape == e_ref.shape:
-        # Accepted variant: compensating g(q) alone differs by the C(q, q̇)q̇ term only.
-        g_only = R.run_controller(True, compensation="gravity", **kw)[1]
-        if np.all(np.isfinite(e)) and np.max(np.abs(e - g_only)) <= traj_tolerance(g_only):
-            return Verdict(True, f"error trajectory {gc} gravity comp matches the reference for "
-                                 f"gravity-only compensation g(q) (accepted; qfrc_bias also "
-                                 f"cancels C(q, q̇)q̇)")
-    return v
+    gc = case["use_grav_comp"]
 
+    def err(thin: bool = True, **over):
+        use = over.pop("use_grav_comp", gc)
+        return lambda: R.run_controller(use, **kw, **over)[1][::THIN if thin else 1]
 
-def _flipped(kw: dict) -> np.ndarray:
-    """The trajectory a controller with τ = PD − qfrc_bias would give (rarely finite)."""
-    from .. import reference as R
-
-    return R.run_controller(True, gravity_sign=-1.0, **kw)[1]
+    out = {
+        "servos_on": err(actuation=True),
+        "stale_bias": err(stale_bias=True),
+        "flag_ignored": err(use_grav_comp=not gc),
+        "sign_flipped": err(use_grav_comp=True, gravity_sign=-1.0),
+    }
+    if gc:
+        out["gravity_only"] = err(thin=False, compensation="gravity")
+    return Lazy(out)
 
 
 # --- steady_state_error -----------------------------------------------------
@@ -240,49 +186,45 @@ def _ss_cases(rng: np.random.Generator, hidden: bool) -> list[Case]:
     return out
 
 
-def _ss_call(fn, case: Case):
-    return as_result(fn(np.array(case["t"]), np.array(case["err"]), tuple(case["window"]),
-                        tuple(case["joints"])))
-
-
 def _ss_expect(case: Case):
     from .. import reference as R
 
     return (np.asarray(R.steady_state_error(case["t"], case["err"], case["window"], case["joints"])),)
 
 
-def _ss_compare(case: Case, exp, got) -> Verdict:
-    t, e = np.array(case["t"]), np.abs(np.array(case["err"]))
+def _ss_alternatives(case: Case, expected=None) -> Lazy:
+    t, err = np.array(case["t"]), np.array(case["err"])
+    e = np.abs(err)
     lo, hi = case["window"]
+    j = np.array(case["joints"])
     mask = (t > lo) & (t <= hi)
-    return compare_arrays(
-        case, exp[0], got[0].reshape(exp[0].shape) if got[0].size == 1 else got[0],
-        what="steady-state error", unit="rad", rtol=1e-9, atol=1e-12,
-        diagnoses=(
-            ("the mean is over all 7 joints; the lab grades joints 2 and 4 (indices 1, 3)",
-             lambda c: np.mean(e[mask])),
-            ("signed errors were averaged; take |err| first",
-             lambda c: np.mean(np.array(c["err"])[mask][:, c["joints"]])),
-        ),
-    )
+
+    def mean(m, cols=j, a=e):
+        return lambda: (np.mean(a[m][:, cols]) if m.any() and np.all((cols >= 0) & (cols < a.shape[1]))
+                        else None)
+
+    return Lazy({
+        "all_joints": lambda: np.mean(e[mask]),
+        "signed_mean": mean(mask, a=err),
+        "degrees": lambda: np.degrees(np.mean(e[mask][:, j])),
+        "joints_plus_one": mean(mask, cols=j + 1),
+        "joints_minus_one": mean(mask, cols=j - 1),
+        "window_ge_lo": mean((t >= lo) & (t <= hi)),
+        "window_lt_hi": mean((t > lo) & (t < hi)),
+        "window_half_open": mean((t >= lo) & (t < hi)),
+    })
 
 
 CHECKS = (
-    FunctionCheck("gc_torque", "gravity-comp torque from the current state", 2,
-                  "gravity_comp_torque", _gc_cases, _gc_call, _gc_expect, _gc_compare),
-    FunctionCheck("pd_torque", "joint-space PD torque", 1,
-                  "pd_torque", _pd_cases, _pd_call, _pd_expect, _pd_compare),
-    FunctionCheck("run_nogc", "PD-only run matches the reference trajectory", 2,
-                  "run_controller", _run_cases(False, False), _run_call, _run_expect, _run_compare,
-                  depends=("pd_torque",)),
-    FunctionCheck("run_gc", "PD + gravity comp run matches the reference trajectory", 3,
-                  "run_controller", _run_cases(True, False), _run_call, _run_expect, _run_compare,
-                  depends=("pd_torque", "gravity_comp_torque")),
-    FunctionCheck("run_payload", "unmodeled payload run matches the reference", 2,
-                  "run_controller", _run_cases(True, True), _run_call, _run_expect, _run_compare,
-                  depends=("pd_torque", "gravity_comp_torque")),
-    FunctionCheck("steady_error", "steady-state error over the graded window", 1,
-                  "steady_state_error", _ss_cases, _ss_call, _ss_expect, _ss_compare),
+    function_check("gc_torque", 2, _gc_cases, _gc_expect, _gc_alternatives),
+    function_check("pd_torque", 1, _pd_cases, _pd_expect, _pd_alternatives),
+    function_check("run_nogc", 2, _run_cases(False, False), _run_expect, _run_alternatives,
+                   depends=("pd_torque",)),
+    function_check("run_gc", 3, _run_cases(True, False), _run_expect, _run_alternatives,
+                   depends=("pd_torque", "gravity_comp_torque")),
+    function_check("run_payload", 2, _run_cases(True, True), _run_expect, _run_alternatives,
+                   depends=("pd_torque", "gravity_comp_torque")),
+    function_check("steady_error", 1, _ss_cases, _ss_expect, _ss_alternatives),
     # Thresholds on the student's own default runs (case 0), measured with the reference's
     # statistic (stat_<name> below), bounds from environment.toml [thresholds].
     ArtifactCheck("threshold_gc", "with gravity comp, steady-state |e| ≤ 0.01 rad", 1,

@@ -1,23 +1,30 @@
-"""04 — the computed-torque side quest: exercises and checks.
+"""04 — the computed-torque side quest: exercises, cases, reference, mistakes, artifacts.
+
+The runtime half (``call``, ``compare``) is ``day4.exercises.a04``. The ``track*`` checks'
+alternatives start with the mistakes of the functions run_tracking uses
+(``dep.computed_torque.*``, ``dep.desired_trajectory.*``: the whole run redone with that
+mistaken law, :func:`_track_variant`), so a wrong computed_torque is not blamed on
+run_tracking.
 
 Tracking q_des(t) = Q_HOME + A sin(2π f t) with computed torque
 τ = M(q) q̈_des + C(q, q̇)q̇ + g(q) + Kp e + Kd ė + damping ⊙ q̇, against PD + gravity comp.
 """
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 
 from day4 import harness, manifest
+from day4.exercises.a04 import CT_ARGS as _CT_ARGS, DES_MISTAKES, DES_NAMES, TRACK_KW as _TRACK_KW
 from .base import (
+    THIN,
     ArtifactCheck,
     Assignment,
     Case,
     Exercise,
-    FunctionCheck,
-    Verdict,
-    as_result,
-    compare_arrays,
-    tolerances,
+    Lazy,
+    function_check,
+    traj_tolerance,
 )
 
 NAME = "04_computed_torque"
@@ -74,11 +81,6 @@ def _des_cases(rng: np.random.Generator, hidden: bool) -> list[Case]:
     return cases
 
 
-def _des_call(fn, case: Case):
-    return as_result(fn(case["t"], np.array(case["q_home"]), case["amplitude"],
-                        case["frequency"]), 3)
-
-
 def _des_expect(case: Case):
     from .. import reference as R
 
@@ -86,30 +88,21 @@ def _des_expect(case: Case):
                  R.desired(case["t"], case["q_home"], case["amplitude"], case["frequency"]))
 
 
-def _des_compare(case: Case, exp, got) -> Verdict:
+def _des_alternatives(case: Case, expected=None) -> Lazy:
     from .. import reference as R
+
+    f = case["frequency"]
 
     def ref(**over):
         c = {**case, **over}
         return R.desired(c["t"], c["q_home"], c["amplitude"], c["frequency"])
 
-    f = case["frequency"]
-    alts = (
-        ("the frequency is used as an angular frequency: ω = 2π f (f in Hz)",
-         lambda: ref(frequency=f / (2 * np.pi))),
-        ("q̇_des is missing the chain-rule factor ω: d/dt sin(ωt) = ω cos(ωt)",
-         lambda: (lambda q, v, a: (q, v / (2 * np.pi * f), a))(*ref())),
-    )
-    names = ("q_des", "qd_des", "qdd_des")
-    units = ("rad", "rad/s", "rad/s²")
-    for i in range(3):
-        diagnoses = tuple((msg, (lambda a, j: lambda c: np.asarray(a()[j], float))(alt, i))
-                          for msg, alt in alts)
-        v = compare_arrays(case, exp[i], got[i], what=names[i], unit=units[i],
-                           rtol=1e-9, atol=1e-12, diagnoses=diagnoses)
-        if not v.passed:
-            return v
-    return Verdict(True, "q_des, qd_des, qdd_des match the reference")
+    mistakes = {
+        "omega_is_f": lambda: ref(frequency=f / (2 * np.pi)),
+        "no_chain_rule": lambda: (lambda q, v, a: (q, v / (2 * np.pi * f), a))(*ref()),
+    }
+    return Lazy({f"{key}.{name}": (lambda k, i: lambda: mistakes[k]()[i])(key, i)
+                 for key, _ in DES_MISTAKES for i, name in enumerate(DES_NAMES)})
 
 
 # --- computed_torque ----------------------------------------------------------
@@ -134,15 +127,6 @@ def _ct_cases(rng: np.random.Generator, hidden: bool) -> list[Case]:
     return cases
 
 
-_CT_ARGS = ("q_des", "qd_des", "qdd_des", "kp", "kd")
-
-
-def _ct_call(fn, case: Case):
-    m = harness.fresh_model()
-    d = harness.forwarded_data(m, case["q"], case["qd"])
-    return as_result(fn(m, d, *(np.array(case[k]) for k in _CT_ARGS)))
-
-
 def _ct_ref(case: Case, damping_comp: bool = True) -> np.ndarray:
     from .. import reference as R
 
@@ -156,52 +140,31 @@ def _ct_expect(case: Case):
     return (_ct_ref(case),)
 
 
-def _ct_compare(case: Case, exp, got) -> Verdict:
+def _ct_alternatives(case: Case, expected=None) -> Lazy:
     from .. import reference as R
 
-    rtol, atol = tolerances()
     m = harness.fresh_model()
     a = {k: np.array(case[k]) for k in _CT_ARGS}
     q, qd = np.array(case["q"]), np.array(case["qd"])
-    tau = exp[0]
+    tau = lambda: np.asarray(expected[0] if expected is not None else _ct_ref(case))  # noqa: E731
     fb = a["kp"] * (a["q_des"] - q[:ARM]) + a["kd"] * (a["qd_des"] - qd[:ARM])
     arm = m.dof_armature[:ARM] * a["qdd_des"]
     damp = m.dof_damping[:ARM] * qd[:ARM]
-    bias = R.bias(m, q, qd)[:ARM]
-    M = R.mass_matrix(m, q)[:ARM, :ARM]
-    return compare_arrays(
-        case, tau, got[0], what="computed torque", unit="N·m", rtol=rtol, atol=atol,
-        diagnoses=(
-            ("joint damping is not compensated — MuJoCo applies −damping ⊙ q̇ as a passive "
-             "force (qfrc_passive), in neither qfrc_bias nor mj_rne; add m.dof_damping[:7] * q̇",
-             lambda c: _ct_ref(c, damping_comp=False)),
-            ("M lacks the armature — mj_rne (or M e_i from it) excludes dof_armature; use "
-             "mj_fullM, or add m.dof_armature[:7] * q̈_des",
-             lambda c: tau - arm),
-            ("M lacks the armature and the damping term is missing: mj_rne(flg_acc=1) with "
-             "qacc = q̈_des gives (M − diag(armature)) q̈_des + bias, nothing for damping",
-             lambda c: tau - arm - damp),
-            ("the bias C(q, q̇)q̇ + g(q) is missing: add d.qfrc_bias[:7]",
-             lambda c: tau - bias),
-            ("gravity only — C(q, q̇)q̇ is missing; qfrc_bias holds both, use all of it",
-             lambda c: tau - bias + R.gravity(m, q)[:ARM]),
-            ("the error has the wrong sign: e = q_des − q and ė = q̇_des − q̇",
-             lambda c: tau - 2 * fb),
-            ("the feedback is M-weighted, M (q̈_des + Kp e + Kd ė): this module's law (the "
-             "seed's) adds Kp e + Kd ė unweighted, with Kp in N·m/rad",
-             lambda c: tau - fb + M @ fb),
-            ("the damping term has the wrong sign: + m.dof_damping ⊙ q̇ cancels the passive "
-             "−damping ⊙ q̇",
-             lambda c: tau - 2 * damp),
-        ),
-    )
+    bias = lambda: R.bias(m, q, qd)[:ARM]  # noqa: E731
+    M = lambda: R.mass_matrix(m, q)[:ARM, :ARM]  # noqa: E731
+    return Lazy({
+        "no_damping": lambda: _ct_ref(case, damping_comp=False),
+        "no_armature": lambda: tau() - arm,
+        "no_armature_no_damping": lambda: tau() - arm - damp,
+        "no_bias": lambda: tau() - bias(),
+        "gravity_only": lambda: tau() - bias() + R.gravity(m, q)[:ARM],
+        "error_sign": lambda: tau() - 2 * fb,
+        "M_weighted": lambda: tau() - fb + M() @ fb,
+        "damping_sign": lambda: tau() - 2 * damp,
+    })
 
 
 # --- run_tracking -------------------------------------------------------------
-
-_TRACK_KW = ("kp", "kd", "duration", "payload_mass", "mass_scale", "damping_comp",
-             "start_on_trajectory", "clip_torque")
-
 
 def _track_case(controller: str, **over) -> Case:
     lab, ct = manifest.lab(), manifest.computed_torque()
@@ -257,12 +220,6 @@ def _model_error_cases(rng: np.random.Generator, hidden: bool) -> list[Case]:
     return out
 
 
-def _track_call(fn, case: Case):
-    kw = {k: case[k] for k in _TRACK_KW}
-    kw["kp"], kw["kd"] = np.array(case["kp"]), np.array(case["kd"])
-    return as_result(fn(case["controller"], **kw), 3)
-
-
 def _ref_kwargs(case: Case, **over) -> dict:
     kw = {k: case[k] for k in _TRACK_KW}
     kw.update(over)
@@ -282,117 +239,159 @@ def _track_expect(case: Case):
     return _track_ref(case)
 
 
-def traj_tolerance(ref: np.ndarray) -> float:
-    """Trajectory tolerance: ``traj_rtol`` of the reference's own excursion, plus ``atol``.
+# --- mistakes of run_tracking and of the functions it uses ----------------------
 
-    Measured at the defaults (computed torque, max|e_ref| 0.057 rad from the start
-    transient): a legitimate variant (a separate controller model refreshed with
-    mj_forward) agrees bit for bit; a one-step-stale M and qfrc_bias is ~30× over.
-    """
-    th = manifest.thresholds()
-    return th["traj_rtol"] * float(np.max(np.abs(ref))) + th["atol"]
-
-
-def _label(case: Case) -> str:
-    name = {"ct": "computed torque", "pdg": "PD + gravity comp"}.get(case["controller"],
-                                                                      case["controller"])
-    extra = [k for k in ("start_on_trajectory", "clip_torque") if case[k]]
-    if case["controller"] == "ct" and not case["damping_comp"]:
-        extra.append("damping_comp=False")
-    if case["payload_mass"]:
-        extra.append(f"payload {case['payload_mass']:.3g} kg")
-    if case["mass_scale"] != 1.0:
-        extra.append(f"mass ×{case['mass_scale']:.3g}")
-    return name + (f" ({', '.join(extra)})" if extra else "")
-
-
-def _err_diagnoses(case: Case, t: np.ndarray, e_ref: np.ndarray) -> tuple:
-    """(message, the err trajectory that mistake gives); each runs the reference once, lazily."""
+def _ct_law(mistake: str | None = None):
+    """The computed-torque law, or one of computed_torque's known mistakes (arm, N·m)."""
     from .. import reference as R
 
-    def when(cond, **over):
-        return lambda c: _track_ref(c, **over)[1] if cond else None
-
-    def sampled_at_tk(c):
-        now = np.array([R.desired(tk)[0] for tk in t])
-        nxt = np.array([R.desired(tk + manifest.lab().timestep)[0] for tk in t])
-        return e_ref + nxt - now
-
-    other = {"ct": "pdg", "pdg": "ct"}.get(case["controller"], "ct")
-    return (
-        ("err is measured against q_des(t_k); after the step the arm is at t_k + dt, so "
-         "compare with q_des(t_k + dt)", sampled_at_tk),
-        (f"the controller is swapped: {case['controller']!r} ran the {other!r} law",
-         when(True, controller=other)),
-        ("damping_comp is ignored: with damping_comp=False leave out m.dof_damping ⊙ q̇, "
-         "with True add it", when(case["controller"] == "ct", damping_comp=not case["damping_comp"])),
-        ("start_on_trajectory is ignored: True starts with q̇ = q̇_des(0), False at rest",
-         when(True, start_on_trajectory=not case["start_on_trajectory"])),
-        ("M and qfrc_bias are one step stale — τ was computed after a plain mj_step; use "
-         "mj_step1 → τ → mj_step2", when(True, stale_state=True)),
-        ("mass_scale is ignored: the controller's model must have body_mass and body_inertia "
-         "× mass_scale", when(case["mass_scale"] != 1.0, mass_scale=1.0)),
-        ("only body_mass is scaled: scale body_inertia by mass_scale too",
-         when(case["mass_scale"] != 1.0, scale_inertia=False)),
-        ("the payload is missing from the plant: load it with model.load_model(payload_mass=…)",
-         when(case["payload_mass"] > 0, payload_mass=0.0)),
-        ("clip_torque is ignored: clip the applied τ to ±torque_limit when it is True, "
-         "not otherwise", when(True, clip_torque=not case["clip_torque"])),
-    )
+    def law(cm, cd, qdes, qddes, qdddes, kp, kd, damping_comp):
+        tau = R.computed_torque(cm, cd, qdes, qddes, qdddes, kp, kd, damping_comp)
+        if mistake == "no_armature":
+            tau = tau - cm.dof_armature[:ARM] * qdddes
+        elif mistake == "gravity_only":
+            tau = tau - cd.qfrc_bias[:ARM] + R.gravity(cm, cd.qpos)[:ARM]
+        elif mistake == "M_weighted":
+            M = np.zeros((cm.nv, cm.nv))
+            mujoco.mj_fullM(cm, cd, M)
+            fb = kp * (qdes - cd.qpos[:ARM]) + kd * (qddes - cd.qvel[:ARM])
+            tau = tau - fb + M[:ARM, :ARM] @ fb
+        elif mistake is not None:
+            raise ValueError(mistake)
+        return tau
+    return law
 
 
-def _tau_diagnoses(case: Case, tau_ref: np.ndarray) -> tuple:
+def _pdg_law(cm, cd, qdes, qddes, qdddes, kp, kd, damping_comp):
+    from .. import reference as R
+
+    return R.pd_gravity(cm, cd, qdes, qddes, kp, kd)
+
+
+def _desired(mistake: str | None = None):
+    from .. import reference as R
+
+    f = manifest.computed_torque().frequency
+    if mistake is None:
+        return R.desired
+    if mistake == "no_chain_rule":
+        return lambda t: (lambda q, v, a: (q, v / (2 * np.pi * f), a))(*R.desired(t))
+    if mistake == "omega_is_f":
+        return lambda t: R.desired(t, frequency=f / (2 * np.pi))
+    raise ValueError(mistake)
+
+
+def _track_variant(case: Case, *, law=None, desired=None, mass_scale_on_plant: bool = False,
+                   payload_in_controller: bool = False):
+    """``reference.run_tracking`` for ``case``, step for step, with one thing changed: the
+    controller's law (a mistaken computed_torque), q_des(t) (a mistaken
+    desired_trajectory), mass_scale applied to the plant instead of the controller, or the
+    payload known to the controller. With nothing changed it equals the reference bit for
+    bit (a test checks), so each variant differs from it by its mistake alone."""
+    from day4.model import load_model
+
+    lab, ct = manifest.lab(), manifest.computed_torque()
+    kp, kd = np.asarray(case["kp"], float), np.asarray(case["kd"], float)
+    law = law or (_ct_law() if case["controller"] == "ct" else _pdg_law)
+    desired = desired or _desired()
+    payload, scale = float(case["payload_mass"]), float(case["mass_scale"])
+    plant_scale, ctrl_scale = (scale, 1.0) if mass_scale_on_plant else (1.0, scale)
+    ctrl_payload = payload if payload_in_controller else 0.0
+    dof = lab.q_home.shape[0]
+
+    m = load_model(payload_mass=payload)
+    m.opt.timestep = lab.timestep
+    if plant_scale != 1.0:
+        m.body_mass[:] *= plant_scale
+        m.body_inertia[:] *= plant_scale
+    d = mujoco.MjData(m)
+    exact = ctrl_payload == payload and plant_scale == 1.0 and ctrl_scale == 1.0
+    cm = m if exact else load_model(payload_mass=ctrl_payload)
+    if ctrl_scale != 1.0:
+        cm.body_mass[:] *= ctrl_scale
+        cm.body_inertia[:] *= ctrl_scale
+    cd = d if exact else mujoco.MjData(cm)
+
+    q0, qd0, _ = desired(0.0)
+    d.qpos[:dof] = q0
+    d.qvel[:dof] = qd0 if case["start_on_trajectory"] else 0.0
+    mujoco.mj_forward(m, d)
+    n = int(round(float(case["duration"]) / lab.timestep))
+    t = np.arange(n) * lab.timestep
+    err = np.zeros((n, dof))
+    taus = np.zeros((n, dof))
+    for k in range(n):
+        mujoco.mj_step1(m, d)
+        if not exact:
+            cd.qpos[:] = d.qpos
+            cd.qvel[:] = d.qvel
+            mujoco.mj_fwdPosition(cm, cd)
+            mujoco.mj_fwdVelocity(cm, cd)
+        qdes, qddes, qdddes = desired(t[k])
+        tau = law(cm, cd, qdes, qddes, qdddes, kp, kd, case["damping_comp"])
+        taus[k] = tau
+        if case["clip_torque"]:
+            tau = np.clip(tau, -ct.torque_limit, ct.torque_limit)
+        d.qfrc_applied[:dof] = tau
+        mujoco.mj_step2(m, d)
+        err[k] = d.qpos[:dof] - desired(t[k] + lab.timestep)[0]
+    return t, err, taus
+
+
+def _track_alternatives(case: Case, expected=None) -> Lazy:
+    """Each mistake's err (or tau) at rows ::THIN; dependencies' mistakes first."""
+    from .. import reference as R
+
+    ct_run = case["controller"] == "ct"
+    ms, payload = case["mass_scale"], case["payload_mass"]
+    ref = lambda: expected if expected is not None else _track_expect(case)  # noqa: E731
+
+    def run(cond: bool, **over):
+        return (lambda: _track_ref(case, **over)[1][::THIN]) if cond else (lambda: None)
+
+    def variant(cond: bool, **kw):
+        return (lambda: _track_variant(case, **kw)[1][::THIN]) if cond else (lambda: None)
+
+    def at_tk():
+        t, e_ref = ref()[0], ref()[1]
+        dt = manifest.lab().timestep
+        now = np.array([R.desired(tk)[0] for tk in t[::THIN]])
+        nxt = np.array([R.desired(tk + dt)[0] for tk in t[::THIN]])
+        return e_ref[::THIN] + nxt - now
+
     lim = manifest.computed_torque().torque_limit
-    return (
-        ("tau holds the clipped torque; return what the controller commanded, before clipping",
-         lambda c: np.clip(tau_ref, -lim, lim)),
-    )
-
-
-def _track_compare(case: Case, exp, got) -> Verdict:
-    t_ref, e_ref, tau_ref = exp
-    t, e, tau = got
-    if t.shape != t_ref.shape:
-        return Verdict(False, f"t: expected shape {t_ref.shape} (duration / timestep), got {t.shape}")
-    if not np.allclose(t, t_ref, atol=1e-9):
-        return Verdict(False, f"t: expected the start time of each step, k·dt from 0 to "
-                              f"{t_ref[-1]:.3f} s; got {t[0]:.4g} … {t[-1]:.4g} s")
-    label = _label(case)
-    v = compare_arrays(case, e_ref, e, what=f"error trajectory, {label}", unit="rad",
-                       rtol=0.0, atol=traj_tolerance(e_ref),
-                       diagnoses=_err_diagnoses(case, t_ref, e_ref))
-    if not v.passed:
-        return _where(v, t_ref, e_ref, e)
-    vt = compare_arrays(case, tau_ref, tau, what=f"commanded torque, {label}", unit="N·m",
-                        rtol=0.0, atol=traj_tolerance(tau_ref),
-                        diagnoses=_tau_diagnoses(case, tau_ref))
-    if not vt.passed:
-        return _where(vt, t_ref, tau_ref, tau)
-    return Verdict(True, f"{v.message}; {vt.message}")
-
-
-def _where(v: Verdict, t: np.ndarray, ref: np.ndarray, got: np.ndarray) -> Verdict:
-    """Add where the largest difference is: the array previews show only the first samples."""
-    if ref.shape != got.shape or not np.all(np.isfinite(got)):
-        return v
-    k, j = np.unravel_index(int(np.argmax(np.abs(got - ref))), ref.shape)
-    return Verdict(False, f"{v.message} Largest difference at t = {t[k]:.3f} s, joint {j + 1}.")
+    other = {"ct": "pdg", "pdg": "ct"}.get(case["controller"], "ct")
+    return Lazy({
+        "dep.computed_torque.no_damping": run(ct_run and case["damping_comp"], damping_comp=False),
+        "dep.computed_torque.no_armature": variant(ct_run, law=_ct_law("no_armature")),
+        "dep.computed_torque.gravity_only": variant(ct_run, law=_ct_law("gravity_only")),
+        "dep.computed_torque.M_weighted": variant(ct_run, law=_ct_law("M_weighted")),
+        "dep.desired_trajectory.no_chain_rule": variant(True, desired=_desired("no_chain_rule")),
+        "dep.desired_trajectory.omega_is_f": variant(True, desired=_desired("omega_is_f")),
+        "controller_swapped": run(True, controller=other),
+        "damping_comp_ignored": run(ct_run, damping_comp=not case["damping_comp"]),
+        "start_ignored": run(True, start_on_trajectory=not case["start_on_trajectory"]),
+        "stale_state": run(True, stale_state=True),
+        "mass_scale_ignored": run(ms != 1.0, mass_scale=1.0),
+        "mass_scale_on_plant": variant(ms != 1.0, mass_scale_on_plant=True),
+        "payload_missing": run(payload > 0, payload_mass=0.0),
+        "payload_in_controller": variant(payload > 0, payload_in_controller=True),
+        "clip_ignored": run(True, clip_torque=not case["clip_torque"]),
+        "err_at_tk": at_tk,
+        "inertia_not_scaled": run(ms != 1.0, scale_inertia=False),
+        "tau_clipped": lambda: np.clip(ref()[2], -lim, lim)[::THIN],
+    })
 
 
 CHECKS = (
-    FunctionCheck("ct_desired", "desired trajectory and its derivatives", 1,
-                  "desired_trajectory", _des_cases, _des_call, _des_expect, _des_compare),
-    FunctionCheck("ct_torque", "computed-torque law from the current state", 3,
-                  "computed_torque", _ct_cases, _ct_call, _ct_expect, _ct_compare),
-    FunctionCheck("track", "computed torque and PD + gravity comp runs match the reference", 3,
-                  "run_tracking", _track_cases, _track_call, _track_expect, _track_compare,
-                  depends=("desired_trajectory", "computed_torque")),
-    FunctionCheck("track_options", "damping comp off, start on the trajectory, clipping", 2,
-                  "run_tracking", _options_cases, _track_call, _track_expect, _track_compare,
-                  depends=("desired_trajectory", "computed_torque")),
-    FunctionCheck("track_model_error", "the controller's model is wrong (payload, masses)", 2,
-                  "run_tracking", _model_error_cases, _track_call, _track_expect,
-                  _track_compare, depends=("desired_trajectory", "computed_torque")),
+    function_check("ct_desired", 1, _des_cases, _des_expect, _des_alternatives),
+    function_check("ct_torque", 3, _ct_cases, _ct_expect, _ct_alternatives),
+    function_check("track", 3, _track_cases, _track_expect, _track_alternatives,
+                   depends=("desired_trajectory", "computed_torque")),
+    function_check("track_options", 2, _options_cases, _track_expect, _track_alternatives,
+                   depends=("desired_trajectory", "computed_torque")),
+    function_check("track_model_error", 2, _model_error_cases, _track_expect,
+                   _track_alternatives, depends=("desired_trajectory", "computed_torque")),
     # On the student's own default runs of `track`: case 0 computed torque, case 1 PD + G.
     ArtifactCheck("ct_beats_pdg", "computed torque tracks ≥ 10× better than PD + gravity comp "
                   "after the start transient", 1,

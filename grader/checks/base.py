@@ -1,36 +1,89 @@
-"""The check framework shared by the notebooks' self-checks and the autograder.
+"""The grader half of the checks: cases (hidden ones too), reference results, mistakes.
 
-A :class:`FunctionCheck` calls one student function at a list of cases and compares each
-result with the reference physics. The *same* object serves both sides:
+A :class:`FunctionCheck` pairs a runtime check (``day4.exercises.find(id)``: the student
+function's name, ``call`` — harness code that builds the inputs and calls it — and
+``compare``) with what only the grader has:
 
-* in a notebook, ``day4.selfcheck.check(id, fn)`` runs ``cases(rng(0), hidden=False)``
-  in the student's kernel and prints feedback at once;
-* the grader draws ``cases(rng(seed), hidden=True)`` with a per-submission seed, sends
-  them to the grading kernel, where only ``call`` runs (``day4.harness``), and compares
-  the returned arrays in its own process, where ``expect`` runs.
+* ``cases(rng, hidden)`` — the self-check's public cases (``rng(0)``, not hidden) or a
+  submission's hidden ones (a per-submission seed);
+* ``expect(case)`` — the reference result (``grader.reference``);
+* ``alternatives(case, expected)`` — a Mapping from a likely mistake's name to what that
+  mistake would return for ``case`` (lazy: each one is computed when ``compare`` asks).
 
-``call`` is harness code (builds model and data, calls the student function); it never
-touches ``grader.reference``. ``expect`` and ``compare`` import the reference lazily, so
-importing a check module inside a grading kernel never reaches the reference.
+The grader sends the cases to the grading kernel, where only ``call`` runs
+(``day4.probe``), and compares the returned arrays in its own process:
+``chk.compare(case, expected, got)`` = ``runtime.compare(case, expected, got,
+chk.alternatives(case, expected))``. The notebook's self-check runs the same runtime
+``compare`` on the public cases with the expected results and alternatives precomputed in
+``day4/public/`` (``python -m grader.public``), so nothing in the kernel needs this package.
+
+``expect`` and ``alternatives`` import the reference lazily, so importing a check module
+never reaches it.
 
 An :class:`ArtifactCheck` is grader-only: a figure, a metrics row, a threshold on the
 recomputed metrics. Its ``kind`` names the evaluator in ``grader.artifacts``.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
-Case = dict[str, Any]          # JSON-safe: floats, ints, bools, str, lists of floats
-Result = tuple[np.ndarray, ...]
+from day4.exercises.base import (  # noqa: F401  (re-exported: the grader's callers use them)
+    THIN,
+    Case,
+    Diagnosis,
+    Result,
+    ResultError,
+    RuntimeCheck,
+    Verdict,
+    as_result,
+    close,
+    compare_arrays,
+    fmt as _fmt,
+    tolerances,
+    traj_tolerance,
+)
 
 
-@dataclass
-class Verdict:
-    passed: bool
-    message: str
+class Lazy(Mapping):
+    """Mistake name → array, each computed on first access (None: does not apply here).
+
+    A mistake whose computation raises is None too: a diagnosis that cannot be formed says
+    nothing.
+    """
+
+    def __init__(self, thunks: dict[str, Callable[[], Any]]) -> None:
+        self._thunks = dict(thunks)
+        self._cache: dict[str, np.ndarray | None] = {}
+
+    def __getitem__(self, key: str) -> np.ndarray | None:
+        if key not in self._cache:
+            thunk = self._thunks[key]  # KeyError: not a mistake of this check
+            try:
+                v = thunk()
+            except Exception:
+                v = None
+            self._cache[key] = None if v is None else np.asarray(v, float)
+        return self._cache[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._thunks)
+
+    def __len__(self) -> int:
+        return len(self._thunks)
+
+
+def no_alternatives(case: Case, expected: Result | None = None) -> Mapping:
+    return {}
+
+
+def _runtime(check_id: str) -> RuntimeCheck:
+    from day4 import exercises
+
+    return exercises.find(check_id)
 
 
 @dataclass(frozen=True)
@@ -42,8 +95,32 @@ class FunctionCheck:
     cases: Callable[[np.random.Generator, bool], list[Case]]
     call: Callable[[Callable, Case], Any]           # kernel side: run the student function
     expect: Callable[[Case], Any]                   # grader side: the reference result
-    compare: Callable[[Case, Result, Result], Verdict]
+    compare: Callable[..., Verdict]                 # (case, expected, got[, alt]) -> Verdict
     depends: tuple[str, ...] = ()                   # other student functions it needs
+    alternatives: Callable[..., Mapping] = no_alternatives
+
+    @property
+    def runtime(self) -> RuntimeCheck:
+        """The kernel-side half (``day4.exercises``), by this check's id."""
+        return _runtime(self.id)
+
+
+def function_check(check_id: str, points: float, cases, expect, alternatives=no_alternatives,
+                   depends: tuple[str, ...] = ()) -> FunctionCheck:
+    """A FunctionCheck whose title, function, ``call`` and ``compare`` are its runtime half's.
+
+    ``compare(case, expected, got)`` builds ``alt`` from ``alternatives(case, expected)``
+    (lazy); pass ``alt`` to compare with other alternatives (the self-check's stored ones).
+    """
+    rt = _runtime(check_id)
+
+    def compare(case: Case, expected, got, alt: Mapping | None = None) -> Verdict:
+        if alt is None:
+            alt = alternatives(case, expected)
+        return rt.compare(case, expected, got, alt)
+
+    return FunctionCheck(check_id, rt.title, points, rt.function, cases, rt.call, expect,
+                         compare, tuple(depends), alternatives)
 
 
 @dataclass(frozen=True)
@@ -83,99 +160,3 @@ class Assignment:
             if c.id == check_id:
                 return c
         raise KeyError(f"{self.name} has no check {check_id!r}")
-
-
-# ---------------------------------------------------------------------------
-# Normalising and comparing results
-# ---------------------------------------------------------------------------
-
-
-class ResultError(ValueError):
-    """A student function returned something that is not the documented array(s)."""
-
-
-def as_result(value: Any, n: int = 1) -> Result:
-    """Turn a student return value into ``n`` float arrays, or raise ResultError saying why."""
-    if n == 1:
-        value = (value,)
-    elif not isinstance(value, (tuple, list)) or len(value) != n:
-        raise ResultError(f"expected a tuple of {n} arrays, got {type(value).__name__}")
-    out = []
-    for v in value:
-        if v is None:
-            raise ResultError("got None — did you forget `return`?")
-        try:
-            a = np.array(v, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ResultError(f"expected numbers, got {type(v).__name__} ({exc})") from None
-        out.append(a)
-    return tuple(out)
-
-
-def _fmt(a: np.ndarray) -> str:
-    a = np.asarray(a)
-    if a.size > 9:
-        return f"array{a.shape} [{', '.join(f'{x:.4g}' for x in a.ravel()[:6])}, …]"
-    return np.array2string(a, precision=4, suppress_small=True, max_line_width=120)
-
-
-def close(expected: np.ndarray, got: np.ndarray, rtol: float, atol: float) -> bool:
-    return expected.shape == got.shape and bool(np.allclose(got, expected, rtol=rtol, atol=atol))
-
-
-Diagnosis = tuple[str, Callable[[Case], np.ndarray | None]]   # (likely mistake, what it gives)
-
-
-def compare_arrays(
-    case: Case,
-    expected: np.ndarray,
-    got: np.ndarray,
-    *,
-    what: str,
-    unit: str,
-    rtol: float,
-    atol: float,
-    diagnoses: tuple[Diagnosis, ...] = (),
-) -> Verdict:
-    """Match within tolerance, else say expected vs got and the likely mistake.
-
-    ``diagnoses`` pairs a message with a function giving what that mistake would return
-    for ``case``; the first one the student's result matches is named.
-    """
-    expected = np.asarray(expected, float)
-    got = np.asarray(got, float)
-    if got.shape != expected.shape:
-        hint = ""
-        if got.size == expected.size:
-            hint = " (same size: reshape it)"
-        elif expected.ndim >= 1 and got.ndim >= 1 and got.shape[-1] == 7 and expected.shape[-1] == 9:
-            hint = " (all nv = 9 dofs are wanted, fingers included)"
-        elif expected.ndim >= 1 and got.ndim >= 1 and got.shape[-1] == 9 and expected.shape[-1] == 7:
-            hint = " (only the 7 arm joints are wanted: slice [:7])"
-        return Verdict(False, f"{what}: expected shape {expected.shape}, got {got.shape}{hint}")
-    if not np.all(np.isfinite(got)):
-        return Verdict(False, f"{what}: got NaN or inf — {_fmt(got)}")
-    if close(expected, got, rtol, atol):
-        err = float(np.max(np.abs(got - expected))) if got.size else 0.0
-        return Verdict(True, f"{what} matches the reference (max |Δ| {err:.1e} {unit})")
-    hint = ""
-    for message, alt in (("the sign is flipped", lambda c: -expected),) + tuple(diagnoses):
-        try:
-            a = alt(case)
-        except Exception:  # a diagnosis that cannot be formed says nothing
-            a = None
-        if a is not None and close(np.asarray(a, float), got, max(rtol, 1e-6), max(atol, 1e-8)):
-            hint = f" Likely mistake: {message}."
-            break
-    err = float(np.max(np.abs(got - expected)))
-    return Verdict(
-        False,
-        f"{what}: expected {_fmt(expected)}, got {_fmt(got)} (max |Δ| {err:.3g} {unit}).{hint}",
-    )
-
-
-def tolerances() -> tuple[float, float]:
-    from day4 import manifest
-
-    th = manifest.thresholds()
-    return th["rtol"], th["atol"]

@@ -1,0 +1,155 @@
+"""Start a grading kernel: ``python -m day4.kernel_boot -f CONNECTION_FILE [ipykernel args]``.
+
+Runs inside the grader's sandbox, before ipykernel, in the kernel process itself. It only
+*reports*, over the kernel's own Jupyter channel (a display message of type
+:data:`day4.evidence.MIME`, which the grader reads only from this kernel's IOPub):
+
+* every ``Figure.savefig`` — the target path, the saved file's sha256 and, for every Axes,
+  each Line2D's gid, label, x and y data and the axes' scales;
+* every ``day4.metrics.log_row`` call — the row it wrote.
+
+Nothing here is trusted for a grade: the notebook controls this process and can forge or
+suppress any of it. The grader uses these records only to find *which* lines of a figure to
+compare with its own recomputation, and it awards figure and metrics points only when the
+functions behind them pass at hidden inputs.
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+from . import evidence
+
+
+class _HookedLoader:
+    """Delegates to the real loader, then runs ``hook(module)`` (a post-import hook)."""
+
+    def __init__(self, loader, hook):
+        self._loader, self._hook = loader, hook
+
+    def create_module(self, spec):
+        return self._loader.create_module(spec)
+
+    def exec_module(self, module):
+        self._loader.exec_module(module)
+        try:
+            self._hook(module)
+        except Exception:  # a capture hook never breaks the student's import
+            pass
+
+    def __getattr__(self, name):
+        return getattr(self._loader, name)
+
+
+class _PostImport:
+    """Meta-path finder that wraps the loader of a few named modules with a hook."""
+
+    def __init__(self, hooks: dict):
+        self.hooks = dict(hooks)
+
+    def find_spec(self, fullname, path=None, target=None):
+        hook = self.hooks.get(fullname)
+        if hook is None:
+            return None
+        for finder in sys.meta_path:
+            if finder is self or not hasattr(finder, "find_spec"):
+                continue
+            spec = finder.find_spec(fullname, path, target)
+            if spec is not None:
+                break
+        else:
+            return None
+        if spec.loader is not None and hasattr(spec.loader, "exec_module"):
+            del self.hooks[fullname]
+            spec.loader = _HookedLoader(spec.loader, hook)
+        return spec
+
+    def invalidate_caches(self) -> None:
+        pass
+
+
+def _series(values) -> list[float] | None:
+    import numpy as np
+
+    try:
+        a = np.asarray(values, dtype=float).ravel()
+    except (TypeError, ValueError):
+        return None
+    return a[: evidence.MAX_POINTS].tolist()
+
+
+def figure_record(fig, fname) -> dict:
+    import hashlib
+
+    target = None
+    if isinstance(fname, (str, bytes, os.PathLike)):
+        target = os.path.abspath(os.fsdecode(fname))
+    elif isinstance(getattr(fname, "name", None), str):
+        target = os.path.abspath(fname.name)
+    digest = None
+    if target and os.path.isfile(target):
+        with open(target, "rb") as f:
+            digest = hashlib.sha256(f.read()).hexdigest()
+    axes = []
+    for ax in fig.axes[: evidence.MAX_AXES]:
+        lines = []
+        for line in ax.get_lines()[: evidence.MAX_LINES]:
+            lines.append({"gid": line.get_gid(), "label": str(line.get_label())[:200],
+                          "x": _series(line.get_xdata(orig=True)),
+                          "y": _series(line.get_ydata(orig=True))})
+        axes.append({"xscale": ax.get_xscale(), "yscale": ax.get_yscale(), "lines": lines})
+    return {"kind": "savefig", "path": target, "sha256": digest, "axes": axes}
+
+
+def _hook_matplotlib(mod) -> None:
+    import functools
+
+    Figure = mod.Figure
+    original = Figure.savefig
+
+    @functools.wraps(original)  # pyplot checks the qualname when it wraps savefig
+    def savefig(self, fname, *args, **kwargs):
+        out = original(self, fname, *args, **kwargs)
+        try:
+            evidence.publish(figure_record(self, fname))
+        except Exception:
+            pass
+        return out
+
+    Figure.savefig = savefig
+
+
+def _hook_metrics(mod) -> None:
+    import functools
+
+    original = getattr(mod, "log_row", None)
+    if original is None:
+        return
+
+    @functools.wraps(original)
+    def log_row(*args, **kwargs):
+        row = original(*args, **kwargs)
+        try:
+            safe = {str(k)[:100]: (v if isinstance(v, (str, int, float, bool, type(None))) else str(v))
+                    for k, v in dict(row).items()} if row is not None else None
+            evidence.publish({"kind": "metrics", "row": safe})
+        except Exception:
+            pass
+        return row
+
+    mod.log_row = log_row
+
+
+def main(argv: list[str]) -> None:
+    import runpy
+
+    sys.meta_path.insert(0, _PostImport({"matplotlib.figure": _hook_matplotlib,
+                                         "day4.metrics": _hook_metrics}))
+    sys.argv = ["ipykernel_launcher", *argv]
+    if sys.path and sys.path[0] in ("", os.getcwd()):
+        sys.path.pop(0)  # as ipykernel_launcher does: the cwd is not a package source
+    runpy.run_module("ipykernel_launcher", run_name="__main__", alter_sys=True)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

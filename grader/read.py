@@ -1,0 +1,170 @@
+"""Stage 1 — read: a submitted file becomes a notebook the runner can execute, or a reason.
+
+Every size is checked before the part it bounds is parsed: the file (``MAX_FILE_BYTES``,
+read through one ``O_NOFOLLOW`` descriptor: a symlinked submission is refused), the JSON
+nesting depth (scanned on the raw text before ``json.loads``), the number of cells, each code
+cell and all code together. Valid nbformat 3 and 4.x notebooks are converted and graded;
+anything else — ``"nbformat": "four"``, a list, binary, deeply nested JSON — is a
+:class:`NotebookError` whose message says what is wrong and what to do.
+
+The assignment is decided by where the notebook was submitted (``--assignment``, the
+Gradescope autograder) when that is given; the notebook's ``day4.assignment`` metadata and
+its file name must then agree with it.
+"""
+from __future__ import annotations
+
+import json
+import os
+import stat
+from pathlib import Path
+
+import nbformat
+
+MAX_FILE_BYTES = 50 * 1024 * 1024     # a lab notebook with its figures inline is ~0.3 MB
+MAX_DEPTH = 64                        # JSON nesting: a notebook needs 6
+MAX_CELLS = 2_000
+MAX_CELL_CODE = 256 * 1024            # characters in one code cell
+MAX_TOTAL_CODE = 2 * 1024 * 1024      # characters of code in the whole notebook
+
+
+class NotebookError(ValueError):
+    """The file is not a gradable notebook; the message says what to do."""
+
+
+def read_bytes(path: Path, limit: int = MAX_FILE_BYTES) -> bytes:
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK)
+    except OSError as exc:
+        if exc.errno == 40:
+            raise NotebookError(f"{path.name} is a symbolic link — submit the notebook file itself") from None
+        raise NotebookError(f"cannot read {path.name}: {exc.strerror or exc}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise NotebookError(f"{path.name} is not a regular file")
+        if st.st_size > limit:
+            raise NotebookError(f"{path.name} is {st.st_size / 1e6:.0f} MB (limit {limit / 1e6:.0f} MB) "
+                                f"— clear its outputs and save again")
+        data = os.read(fd, limit + 1)
+        while len(data) <= limit:
+            more = os.read(fd, limit + 1 - len(data))
+            if not more:
+                break
+            data += more
+        if len(data) > limit:
+            raise NotebookError(f"{path.name} is over {limit / 1e6:.0f} MB — clear its outputs and save again")
+        return data
+    finally:
+        os.close(fd)
+
+
+def json_depth(text: str, limit: int = MAX_DEPTH) -> int:
+    """Maximum nesting of ``[``/``{`` outside strings, stopping early past ``limit``."""
+    depth = best = 0
+    in_str = esc = False
+    for ch in text:
+        if in_str:
+            if esc:
+                esc = False
+            elif ch == "\\":
+                esc = True
+            elif ch == '"':
+                in_str = False
+        elif ch == '"':
+            in_str = True
+        elif ch in "[{":
+            depth += 1
+            if depth > best:
+                best = depth
+                if best > limit:
+                    return best
+        elif ch in "]}":
+            depth -= 1
+    return best
+
+
+def _source(value) -> str:
+    if isinstance(value, list):
+        return "".join(x for x in value if isinstance(x, str))
+    return value if isinstance(value, str) else ""
+
+
+def parse(raw: bytes, name: str) -> tuple[nbformat.NotebookNode, str]:
+    """The notebook (rebuilt cell by cell so every cell executes safely) and its JSON text."""
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise NotebookError(f"{name} is not UTF-8 text — is it a notebook?") from None
+    if json_depth(text) > MAX_DEPTH:
+        raise NotebookError(f"{name} nests JSON deeper than {MAX_DEPTH} levels — not a notebook")
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise NotebookError(f"{name} is not valid notebook JSON (line {exc.lineno}, column "
+                            f"{exc.colno}: {exc.msg}) — open it in Jupyter, fix or re-download, "
+                            f"and save again") from None
+    except RecursionError:
+        raise NotebookError(f"{name} nests JSON too deeply — not a notebook") from None
+    if not isinstance(data, dict):
+        raise NotebookError(f"{name} is JSON but not a notebook (a {type(data).__name__}, not an object)")
+    major = data.get("nbformat", 4)
+    if isinstance(major, bool) or not isinstance(major, int):
+        raise NotebookError(f"{name}: \"nbformat\" is {json.dumps(major)[:40]}, not a number — "
+                            f"save it again from Jupyter")
+    if major not in (3, 4):
+        raise NotebookError(f"{name}: nbformat {major} is not a notebook format this grader reads (3 or 4)")
+    if major == 3:
+        try:
+            data = json.loads(nbformat.writes(nbformat.reads(text, as_version=4)))
+        except Exception as exc:
+            raise NotebookError(f"{name} is an nbformat 3 notebook that cannot be converted "
+                                f"({type(exc).__name__}: {str(exc)[:200]})") from None
+    cells_in = data.get("cells")
+    if not isinstance(cells_in, list):
+        raise NotebookError(f"{name} is JSON but not a notebook (no list of cells)")
+    if len(cells_in) > MAX_CELLS:
+        raise NotebookError(f"{name} has {len(cells_in)} cells (limit {MAX_CELLS})")
+    cells, total = [], 0
+    for i, c in enumerate(cells_in):
+        if not isinstance(c, dict):
+            continue
+        src = _source(c.get("source", ""))
+        ctype = c.get("cell_type") if c.get("cell_type") in ("code", "markdown", "raw") else "raw"
+        meta = c.get("metadata") if isinstance(c.get("metadata"), dict) else {}
+        meta = {k: v for k, v in meta.items() if k in ("tags", "day4")}  # nothing else is used
+        if ctype == "code":
+            if len(src) > MAX_CELL_CODE:
+                raise NotebookError(f"{name}: code cell {i + 1} has {len(src)} characters "
+                                    f"(limit {MAX_CELL_CODE}) — no honest exercise needs that much")
+            total += len(src)
+            if total > MAX_TOTAL_CODE:
+                raise NotebookError(f"{name}: over {MAX_TOTAL_CODE} characters of code in all")
+            cells.append(nbformat.v4.new_code_cell(src, metadata=meta))
+        elif ctype == "markdown":
+            cells.append(nbformat.v4.new_markdown_cell(src, metadata=meta))
+        else:
+            cells.append(nbformat.v4.new_raw_cell(src, metadata=meta))
+    meta = data.get("metadata") if isinstance(data.get("metadata"), dict) else {}
+    day4 = meta.get("day4") if isinstance(meta.get("day4"), dict) else {}
+    nb = nbformat.v4.new_notebook(cells=cells, metadata={"day4": day4} if day4 else {})
+    return nb, nbformat.writes(nb)
+
+
+def assignment_named(nb, path: Path) -> str:
+    """What the notebook itself says it is: its ``day4.assignment`` metadata, else its file name."""
+    meta = nb.metadata.get("day4") if nb is not None else None
+    name = meta.get("assignment") if isinstance(meta, dict) else None
+    return name if isinstance(name, str) and name else path.stem
+
+
+def assignment_conflict(nb, path: Path, fixed: str, known: set[str]) -> str | None:
+    """Why a notebook submitted for ``fixed`` names another assignment, or None."""
+    meta = nb.metadata.get("day4") if nb is not None else None
+    said = meta.get("assignment") if isinstance(meta, dict) else None
+    if isinstance(said, str) and said and said != fixed:
+        return (f"this notebook is assignment {said!r} (its metadata says so) but it was submitted "
+                f"for {fixed!r} — submit the {fixed} notebook")
+    if path.stem in known and path.stem != fixed:
+        return (f"this notebook is named {path.name} but it was submitted for {fixed!r} — submit "
+                f"the {fixed} notebook")
+    return None

@@ -1,0 +1,498 @@
+"""The grading kernel's launcher: builds a world for the kernel, then takes away every power
+to change it. Standard library and ctypes only (it runs before anything else).
+
+``python -m grader.sandbox.launcher CONFIG.json -- python -m day4.kernel_boot ...`` is the
+kernel command the grader gives jupyter_client. :func:`enter` does the work in-process, so a
+warm parent that has already imported everything can fork and call it in the child:
+
+1. **launcher** (the process jupyter_client started; trusted): closes every inherited file
+   descriptor, enters new mount, PID, network, IPC and UTS namespaces (plus a user namespace
+   when not root), and forks;
+2. **init** (PID 1 of the new PID namespace; trusted): builds a new root on a tmpfs that holds
+   only the read-only binds the grader listed (the OS, Python, the venv, the course runtime
+   ``day4/``, the model assets), the writable binds (the submission's work folder, its state
+   and IPC folders), a size-limited private ``/tmp``, a minimal ``/dev`` and a fresh ``/proc``;
+   ``pivot_root`` into it, detaches the old root, and forks the kernel. init reaps, forwards
+   nothing, and exits with the kernel — at which point the kernel of Linux kills every other
+   process of the namespace (double-forked or not). init dies with the launcher
+   (``PR_SET_PDEATHSIG``);
+3. **kernel**: drops to an unprivileged uid (root: a per-kernel uid that owns nothing; not
+   root: a nested user namespace, so it holds no capability over its mount namespace and the
+   mounts it inherited are locked), clears every capability set, sets ``no_new_privs``, resource
+   limits, and a seccomp filter that denies mount, umount, unshare, setns, ptrace, keyctl,
+   bpf, namespace-creating clones and the like; then ``execve``.
+
+Every step writes one line to the grader's status file (a descriptor opened before the
+namespaces; the kernel's copy is closed before ``execve``). In strict mode any failed step
+ends the launch with exit status 70: the grader then refuses to grade with that line, never
+silently downgrades.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import errno
+import json
+import os
+import platform
+import signal
+import stat
+import sys
+
+from . import seccomp  # imported now: after pivot_root the grader's files are gone
+
+# --- constants (linux/sched.h, linux/mount.h, linux/prctl.h) ----------------------------
+CLONE_NEWNS, CLONE_NEWUTS, CLONE_NEWIPC = 0x00020000, 0x04000000, 0x08000000
+CLONE_NEWUSER, CLONE_NEWPID, CLONE_NEWNET = 0x10000000, 0x20000000, 0x40000000
+CLONE_NEWCGROUP = 0x02000000
+MS_RDONLY, MS_NOSUID, MS_NODEV, MS_NOEXEC = 1, 2, 4, 8
+MS_REMOUNT, MS_BIND, MS_REC, MS_PRIVATE = 32, 4096, 16384, 1 << 18
+MS_NOATIME, MS_NODIRATIME, MS_RELATIME, MS_STRICTATIME = 1024, 2048, 1 << 21, 1 << 24
+MNT_DETACH = 2
+PR_SET_PDEATHSIG, PR_SET_DUMPABLE, PR_SET_NO_NEW_PRIVS = 1, 4, 38
+PR_CAPBSET_DROP, PR_CAP_AMBIENT, PR_CAP_AMBIENT_CLEAR_ALL = 24, 47, 4
+PR_SET_SECUREBITS = 28
+_ST_TO_MS = ((2, MS_NOSUID), (4, MS_NODEV), (8, MS_NOEXEC), (1024, MS_NOATIME),
+             (2048, MS_NODIRATIME), (4096, MS_RELATIME))
+_SYSCALLS = {"x86_64": {"pivot_root": 155, "capset": 126},
+             "aarch64": {"pivot_root": 41, "capset": 91}}
+DEVICES = ("null", "zero", "full", "random", "urandom")
+EXIT_SANDBOX_FAILED = 70
+KERNEL_UID_BASE = 2_000_000      # root launches: the kernel's uid is BASE + slot (owns nothing)
+
+_libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+_libc.mount.argtypes = (ctypes.c_char_p, ctypes.c_char_p, ctypes.c_char_p, ctypes.c_ulong,
+                        ctypes.c_char_p)
+_libc.umount2.argtypes = (ctypes.c_char_p, ctypes.c_int)
+_libc.unshare.argtypes = (ctypes.c_int,)
+_libc.prctl.argtypes = (ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong)
+_libc.sethostname.argtypes = (ctypes.c_char_p, ctypes.c_size_t)
+
+
+class SandboxError(RuntimeError):
+    pass
+
+
+def _check(ret: int, what: str) -> None:
+    if ret != 0:
+        e = ctypes.get_errno()
+        raise SandboxError(f"{what}: {os.strerror(e)} (errno {e})")
+
+
+def _b(s: str | None) -> bytes | None:
+    return None if s is None else os.fsencode(s)
+
+
+def mount(src: str | None, dst: str, flags: int, fstype: str | None = None,
+          data: str | None = None) -> None:
+    _check(_libc.mount(_b(src), _b(dst), _b(fstype), flags, _b(data)),
+           f"mount {src or fstype} on {dst}")
+
+
+def _syscall(name: str, *args) -> int:
+    nr = _SYSCALLS.get(platform.machine(), {}).get(name)
+    if nr is None:
+        raise SandboxError(f"{name}: unsupported architecture {platform.machine()}")
+    return _libc.syscall(nr, *args)
+
+
+class Status:
+    """One JSON line per step into the grader's status file (a descriptor, not a path)."""
+
+    def __init__(self, fd: int | None):
+        self.fd = fd
+        self.steps: list[str] = []
+
+    def write(self, **record) -> None:
+        if self.fd is None:
+            return
+        try:
+            os.write(self.fd, (json.dumps(record) + "\n").encode())
+        except OSError:
+            pass
+
+    def step(self, text: str) -> None:
+        self.steps.append(text)
+
+    def close(self) -> None:
+        if self.fd is not None:
+            try:
+                os.close(self.fd)
+            except OSError:
+                pass
+            self.fd = None
+
+
+# --- step 1: the launcher -------------------------------------------------------------
+
+def _close_inherited_fds(keep: set[int]) -> None:
+    """jupyter_client starts kernels with close_fds=False: drop the grader's descriptors."""
+    try:
+        fds = [int(x) for x in os.listdir("/proc/self/fd")]
+    except OSError:
+        fds = list(range(3, 1024))
+    for fd in fds:
+        if fd > 2 and fd not in keep:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+def _write_id_maps(uid_inside: int, uid_outside: int, gid_inside: int, gid_outside: int) -> None:
+    with open("/proc/self/setgroups", "w") as f:
+        f.write("deny")
+    with open("/proc/self/uid_map", "w") as f:
+        f.write(f"{uid_inside} {uid_outside} 1")
+    with open("/proc/self/gid_map", "w") as f:
+        f.write(f"{gid_inside} {gid_outside} 1")
+
+
+def _mount_flags_of(path: str) -> int:
+    """The flags a read-only remount must keep (a user namespace may not clear locked ones)."""
+    flags = 0
+    try:
+        st = os.statvfs(path).f_flag
+    except OSError:
+        return flags
+    for st_bit, ms_bit in _ST_TO_MS:
+        if st & st_bit:
+            flags |= ms_bit
+    return flags
+
+
+def _mkdirs(path: str, mode: int = 0o755) -> None:
+    os.makedirs(path, mode=mode, exist_ok=True)
+
+
+def _touch(path: str) -> None:
+    _mkdirs(os.path.dirname(path))
+    if not os.path.lexists(path):
+        os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW, 0o644))
+
+
+def _bind(new_root: str, src: str, *, writable: bool, status: Status) -> None:
+    real = os.path.realpath(src)
+    if not os.path.exists(real):
+        raise SandboxError(f"bind source missing: {src}")
+    dst = new_root + real
+    if os.path.isdir(real):
+        _mkdirs(dst)
+    else:
+        _touch(dst)
+    mount(real, dst, MS_BIND)  # not MS_REC: submounts (e.g. a host tmpfs below) stay out
+    flags = MS_REMOUNT | MS_BIND | MS_NOSUID | MS_NODEV | _mount_flags_of(real)
+    if not writable:
+        flags |= MS_RDONLY
+    mount(None, dst, flags)
+    if src != real and not os.path.lexists(new_root + os.path.abspath(src)):
+        link = new_root + os.path.abspath(src)
+        _mkdirs(os.path.dirname(link))
+        os.symlink(real, link)
+
+
+def _hide(new_root: str, path: str) -> None:
+    dst = new_root + os.path.realpath(path)
+    if not os.path.lexists(dst):
+        return
+    if os.path.isdir(dst):
+        mount("tmpfs", dst, MS_RDONLY | MS_NOSUID | MS_NODEV | MS_NOEXEC, "tmpfs", "size=4k,mode=555")
+    else:
+        mount("/dev/null", dst, MS_BIND)
+
+
+def _build_root(cfg: dict, status: Status, as_root: bool) -> str:
+    """Lay out the kernel's file system under a fresh tmpfs; return its path."""
+    new_root = cfg["new_root"]
+    mount(None, "/", MS_REC | MS_PRIVATE)  # nothing we do propagates back to the host
+    _mkdirs(new_root)
+    mount("tmpfs", new_root, MS_NOSUID | MS_NODEV, "tmpfs", "size=1m,mode=755")
+    # merged-/usr symlinks (/bin -> usr/bin, ...) are recreated as symlinks
+    for top in ("bin", "sbin", "lib", "lib32", "lib64", "libx32"):
+        p = "/" + top
+        if os.path.islink(p):
+            os.symlink(os.readlink(p), new_root + p)
+    uid, gid = cfg.get("kernel_uid"), cfg.get("kernel_gid")
+    owner = f",uid={uid},gid={gid}" if as_root and uid is not None else ""
+    # /tmp first: grading folders may live below the host's /tmp
+    _mkdirs(new_root + "/tmp")
+    mount("tmpfs", new_root + "/tmp", MS_NOSUID | MS_NODEV, "tmpfs",
+          f"size={int(cfg.get('tmp_mb', 256))}m,mode=1777,nr_inodes=65536{owner}")
+    binds = [(p, False) for p in cfg.get("ro", [])] + [(p, True) for p in cfg.get("rw", [])]
+    binds.sort(key=lambda b: os.path.realpath(b[0]).count("/"))
+    for src, writable in binds:
+        _bind(new_root, src, writable=writable, status=status)
+    for p in cfg.get("hide", []):
+        _hide(new_root, p)
+    # /dev: a few device nodes, shared memory, the std streams
+    dev = new_root + "/dev"
+    _mkdirs(dev)
+    mount("tmpfs", dev, MS_NOSUID | MS_NOEXEC, "tmpfs", "size=64k,mode=755")
+    for name in DEVICES:
+        _touch(f"{dev}/{name}")
+        mount(f"/dev/{name}", f"{dev}/{name}", MS_BIND)
+    _mkdirs(dev + "/shm")
+    mount("tmpfs", dev + "/shm", MS_NOSUID | MS_NODEV | MS_NOEXEC, "tmpfs",
+          f"size={int(cfg.get('shm_mb', 64))}m,mode=1777{owner}")
+    for name, target in (("fd", "/proc/self/fd"), ("stdin", "/proc/self/fd/0"),
+                         ("stdout", "/proc/self/fd/1"), ("stderr", "/proc/self/fd/2")):
+        os.symlink(target, f"{dev}/{name}")
+    mount(None, dev, MS_REMOUNT | MS_NOSUID | MS_NOEXEC | MS_RDONLY, "tmpfs", "size=64k,mode=755")
+    _mkdirs(new_root + "/proc")
+    # before pivot_root: in a user namespace the kernel of Linux lets a new procfs be
+    # mounted only while a fully visible one is still in the mount namespace
+    status.step(_mount_proc(new_root + "/proc"))
+    for d in cfg.get("mkdir", []):  # e.g. HOME inside /tmp is made by the kernel itself
+        _mkdirs(new_root + d)
+    return new_root
+
+
+def _pivot(new_root: str) -> None:
+    os.chdir(new_root)
+    _check(_syscall("pivot_root", b".", b"."), "pivot_root")
+    _check(_libc.umount2(b".", MNT_DETACH), "detach the old root")
+    os.chdir("/")
+    # the root tmpfs itself becomes read-only (mount points are already made)
+    mount(None, "/", MS_REMOUNT | MS_BIND | MS_RDONLY | MS_NOSUID | MS_NODEV)
+
+
+def _mount_proc(target: str) -> str:
+    try:
+        mount("proc", target, MS_NOSUID | MS_NODEV | MS_NOEXEC, "proc", "hidepid=0")
+        return "own /proc"
+    except SandboxError as exc:
+        return f"no /proc ({exc})"
+
+
+# --- step 3: the kernel -----------------------------------------------------------------
+
+class _CapHeader(ctypes.Structure):
+    _fields_ = [("version", ctypes.c_uint32), ("pid", ctypes.c_int)]
+
+
+class _CapData(ctypes.Structure):
+    _fields_ = [("effective", ctypes.c_uint32), ("permitted", ctypes.c_uint32),
+                ("inheritable", ctypes.c_uint32)]
+
+
+def _drop_bounding_set() -> None:
+    """Empty the bounding set (needs CAP_SETPCAP: call while still privileged)."""
+    last = 63
+    try:
+        with open("/proc/sys/kernel/cap_last_cap") as f:
+            last = int(f.read())
+    except (OSError, ValueError):
+        pass
+    for cap in range(last + 1):
+        _check(_libc.prctl(PR_CAPBSET_DROP, cap, 0, 0, 0), f"drop capability {cap} from the bounding set")
+    _libc.prctl(PR_CAP_AMBIENT, PR_CAP_AMBIENT_CLEAR_ALL, 0, 0, 0)
+
+
+def _drop_capabilities() -> None:
+    hdr = _CapHeader(0x20080522, 0)
+    data = (_CapData * 2)()
+    _check(_syscall("capset", ctypes.byref(hdr), ctypes.byref(data)), "capset (drop all)")
+
+
+def capabilities() -> dict[str, int]:
+    """CapInh/CapPrm/CapEff/CapBnd/CapAmb of this process (for status and tests)."""
+    out = {}
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("Cap"):
+                k, v = line.split(":")
+                out[k] = int(v.strip(), 16)
+    return out
+
+
+def _set_limits(lim: dict) -> None:
+    import resource
+
+    mb = 1024 * 1024
+    table = [(resource.RLIMIT_CORE, 0)]
+    if lim.get("memory_mb"):
+        table.append((resource.RLIMIT_AS, int(lim["memory_mb"]) * mb))
+    if lim.get("cpu_s"):
+        table.append((resource.RLIMIT_CPU, int(lim["cpu_s"])))
+    if lim.get("nproc"):
+        table.append((resource.RLIMIT_NPROC, int(lim["nproc"])))
+    if lim.get("nofile"):
+        table.append((resource.RLIMIT_NOFILE, int(lim["nofile"])))
+    if lim.get("fsize_mb"):
+        table.append((resource.RLIMIT_FSIZE, int(lim["fsize_mb"]) * mb))
+    for which, value in table:
+        soft, hard = resource.getrlimit(which)
+        if hard != resource.RLIM_INFINITY:
+            value = min(value, hard)
+        resource.setrlimit(which, (value, value))  # hard = soft: the kernel cannot raise it
+
+
+def _become_kernel(cfg: dict, status: Status, as_root: bool) -> None:
+    if as_root:
+        uid, gid = int(cfg["kernel_uid"]), int(cfg["kernel_gid"])
+        _drop_bounding_set()
+        os.setgroups([])
+        os.setresgid(gid, gid, gid)
+        os.setresuid(uid, uid, uid)       # uid 0 -> non-zero clears every capability set
+        who = f"uid {uid}"
+    else:
+        # A nested user namespace, made after the mounts: the mount namespace is owned by the
+        # parent one, so nothing here holds CAP_SYS_ADMIN over it, and the inherited mounts
+        # are locked (read-only stays read-only, nothing can be unmounted to uncover a path).
+        _check(_libc.unshare(CLONE_NEWUSER), "unshare(CLONE_NEWUSER) for the kernel")
+        _write_id_maps(1000, 0, 1000, 0)
+        _drop_bounding_set()
+        os.setresgid(1000, 1000, 1000)
+        os.setresuid(1000, 1000, 1000)
+        who = "uid 1000 in a nested user namespace"
+    _drop_capabilities()
+    _check(_libc.prctl(PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0), "no_new_privs")
+    caps = capabilities()
+    if any(caps.get(k, 0) for k in ("CapInh", "CapPrm", "CapEff", "CapAmb", "CapBnd")):
+        raise SandboxError(f"capabilities remain after the drop: {caps}")
+    status.step(who + ", no capabilities, no_new_privs")
+
+
+def enter(cfg: dict, status_fd: int | None = None) -> Status:
+    """Create the sandbox and return *in the kernel process* (the only one that returns).
+
+    Must be called in a single-threaded process. On failure in strict mode the caller's
+    process exits with :data:`EXIT_SANDBOX_FAILED` after writing the reason to the status fd.
+    """
+    status = Status(status_fd)
+    if os.geteuid() == 0:  # e.g. the connection file jupyter_client wrote 0600 for root
+        for p in cfg.get("chown", []):
+            try:
+                os.lchown(p, int(cfg["kernel_uid"]), int(cfg["kernel_gid"]))
+            except OSError:
+                pass
+    strict = True   # never a silent downgrade: the grader's --no-sandbox skips the launcher
+    as_root = os.geteuid() == 0
+    flags = CLONE_NEWNS | CLONE_NEWPID | CLONE_NEWNET | CLONE_NEWIPC | CLONE_NEWUTS
+    try:
+        if not sys.platform.startswith("linux"):
+            raise SandboxError("not Linux: no namespaces")
+        if as_root:
+            _check(_libc.unshare(flags), "unshare(mount, pid, net, ipc, uts namespaces)")
+        else:
+            uid, gid = os.getuid(), os.getgid()
+            _check(_libc.unshare(flags | CLONE_NEWUSER), "unshare(user, mount, pid, net, ipc, uts)")
+            _write_id_maps(0, uid, 0, gid)
+        status.step("namespaces: user" * (not as_root) + ("mount pid net ipc uts" if as_root else
+                                                           ", mount, pid, net, ipc, uts"))
+    except (SandboxError, OSError) as exc:
+        _fail(status, strict, f"namespaces unavailable: {exc}")
+        return status
+    _fork_init(cfg, status, as_root)
+    return status
+
+
+def _fail(status: Status, strict: bool, why: str) -> None:
+    status.write(ok=False, error=why, steps=status.steps)
+    if strict:
+        status.close()
+        os._exit(EXIT_SANDBOX_FAILED)
+
+
+def _forward_and_wait(child: int, forward: tuple[int, ...]) -> int:
+    """Relay ``forward`` signals to ``child``; return its exit status as a shell would."""
+    for sig in forward:
+        signal.signal(sig, lambda s, f: _kill_quietly(child, s))
+    while True:
+        try:
+            _, st = os.waitpid(child, 0)
+            break
+        except ChildProcessError:
+            return 1
+        except InterruptedError:
+            continue
+    return os.waitstatus_to_exitcode(st) if os.WIFEXITED(st) else 128 + os.WTERMSIG(st)
+
+
+def _kill_quietly(pid: int, sig: int) -> None:
+    try:
+        os.kill(pid, sig)
+    except OSError:
+        pass
+
+
+def _fork_init(cfg: dict, status: Status, as_root: bool) -> None:
+    pid = os.fork()
+    if pid:
+        # The launcher: jupyter_client's handle on the kernel. SIGINT reaches the kernel
+        # directly (its process group); SIGTERM/SIGHUP end the whole sandbox.
+        status.close()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, lambda s, f: _kill_quietly(pid, signal.SIGKILL))
+        os._exit(_forward_and_wait(pid, ()))
+    # init: PID 1 of the new PID namespace
+    try:
+        _libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)  # dies with the launcher
+        new_root = _build_root(cfg, status, as_root)
+        _pivot(new_root)
+        status.step("file system: new root, only the listed binds; /tmp " +
+                    f"{int(cfg.get('tmp_mb', 256))} MB")
+        try:
+            _libc.sethostname(b"day4-sandbox", 12)
+        except OSError:
+            pass
+        status.step("network: own namespace, no interfaces up")
+    except (SandboxError, OSError) as exc:
+        _fail(status, True, f"file system: {exc}")
+    kernel = os.fork()
+    if kernel:
+        status.close()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        code = _reap_until(kernel)
+        os._exit(code)   # PID 1 exits: every process left in the namespace is killed
+    # the kernel
+    try:
+        os.chdir(cfg.get("cwd", "/"))
+        _become_kernel(cfg, status, as_root)
+        _set_limits(cfg.get("limits", {}))
+        status.step(seccomp.install())
+    except (SandboxError, OSError) as exc:
+        _fail(status, True, f"dropping privileges: {exc}")
+    status.write(ok=True, steps=status.steps, pid_in_namespace=os.getpid(),
+                 uid=os.getuid(), caps=capabilities().get("CapEff", -1))
+    status.close()
+
+
+def _reap_until(kernel: int) -> int:
+    """init's loop: reap every child; return when the kernel itself has exited."""
+    code = 1
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, lambda s, f: _kill_quietly(kernel, signal.SIGKILL))
+    while True:
+        try:
+            pid, st = os.wait()
+        except ChildProcessError:
+            return code
+        except InterruptedError:
+            continue
+        if pid == kernel:
+            return os.waitstatus_to_exitcode(st) if os.WIFEXITED(st) else 128 + os.WTERMSIG(st)
+
+
+def main(argv: list[str]) -> None:
+    if "--" not in argv or len(argv) < 3:
+        raise SystemExit("usage: python -m grader.sandbox.launcher CONFIG.json -- PROGRAM ARGS...")
+    split = argv.index("--")
+    cfg_path, cmd = argv[0], argv[split + 1:]
+    with open(cfg_path, encoding="utf-8") as f:
+        cfg = json.load(f)
+    status_fd = os.open(cfg["status"], os.O_WRONLY | os.O_CREAT | os.O_APPEND | os.O_CLOEXEC, 0o600)
+    _close_inherited_fds({status_fd})
+    status = enter(cfg, status_fd)
+    status.close()
+    env = {str(k): str(v) for k, v in cfg.get("env", {}).items()}
+    try:
+        os.execve(cmd[0], cmd, env)
+    except OSError as exc:
+        print(f"sandbox: cannot start {cmd[0]}: {exc}", file=sys.stderr)
+        os._exit(127)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,179 @@
+"""What a grading kernel sees: the launcher configuration for one submission.
+
+Read-only: the OS (``/usr``, ``/etc``), the Python installation, the virtual environment, the
+course runtime ``day4/`` and the manifest, the model assets (``$MENAGERIE_PATH`` when set) and
+the compiled-model cache. Writable: the submission's work folder (its cwd and
+``DAY4_OUTPUT_DIR``), its state folder (``HOME``, IPython and matplotlib settings) and its IPC
+folder (the Jupyter sockets), plus a private, size-limited ``/tmp``.
+
+Not there: the grader package (``grader/``: reference physics, checks, hidden-case code — also
+masked when it is installed inside a visible tree), ``solutions/``, ``figures/``,
+``metrics/``, ``tests/``, the rest of the repository, ``$HOME``, other submissions, the
+grader's temporary folders.
+"""
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from .launcher import KERNEL_UID_BASE
+
+KERNEL_ENV_PASS = ("LANG", "LC_ALL", "TZ", "MENAGERIE_PATH", "OMP_NUM_THREADS",
+                   "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_CORETYPE",
+                   "OPENBLAS_L2_SIZE", "SOURCE_DATE_EPOCH")
+
+
+@dataclass
+class Layout:
+    """The folders of one submission's grading root (``root`` is private to the grader)."""
+
+    root: Path
+    uid: int = 0            # the kernel's uid when the grader runs as root (kernel_uid())
+
+    def __post_init__(self) -> None:
+        if not self.uid:
+            self.uid = kernel_uid()
+
+    @property
+    def work(self) -> Path:
+        return self.root / "work"
+
+    @property
+    def state(self) -> Path:
+        return self.root / "state"
+
+    @property
+    def ipc(self) -> Path:
+        return self.root / "ipc"
+
+    @property
+    def launch(self) -> Path:       # the grader's own: config and status, never mounted
+        return self.root / "launch"
+
+    @property
+    def new_root(self) -> Path:     # where the launcher builds the kernel's root file system
+        return self.root / "newroot"
+
+    def make(self) -> None:
+        for p in (self.work, self.state / "ipython", self.state / "mpl", self.ipc, self.launch,
+                  self.new_root):
+            p.mkdir(parents=True, exist_ok=True)
+
+
+def _runtime_paths() -> list[str]:
+    import day4
+    from day4 import manifest, model
+
+    paths = [os.path.realpath(Path(day4.__file__).parent), str(manifest.manifest_path())]
+    menagerie = os.environ.get("MENAGERIE_PATH")
+    if menagerie and os.path.isdir(menagerie):
+        paths.append(os.path.realpath(menagerie))
+    try:
+        scene = model.find_scene().path
+        paths.append(os.path.realpath(scene.parent.parent))   # the Menagerie folder in use
+    except Exception:  # reported by the kernel itself when it loads the model
+        pass
+    cache = getattr(model, "cache_dir", lambda: None)()
+    if cache is not None and Path(cache).is_dir():
+        paths.append(os.path.realpath(cache))
+    return paths
+
+
+def _grader_locations() -> list[str]:
+    """Where the grader package's files are, to mask them if a visible tree contains them."""
+    import grader
+
+    return [os.path.realpath(p) for p in getattr(grader, "__path__", [])]
+
+
+def _covered(path: str, roots: list[str]) -> bool:
+    return any(path == r or path.startswith(r.rstrip("/") + "/") for r in roots)
+
+
+def readonly_binds() -> list[str]:
+    base = [p for p in ("/usr", "/etc") if os.path.isdir(p)]
+    for p in (os.path.realpath(sys.base_prefix), os.path.realpath(sys.prefix)):
+        if not _covered(p, base):
+            base.append(p)
+    for p in _runtime_paths():
+        if os.path.exists(p) and not _covered(p, base):
+            base.append(p)
+    return base
+
+
+def kernel_env(layout: Layout, *, git_sha: str | None) -> dict[str, str]:
+    """The kernel's whole environment: a whitelist (a grader's environment may hold tokens,
+    and student code can echo anything it reads into its feedback page)."""
+    env = {k: v for k, v in os.environ.items() if k in KERNEL_ENV_PASS}
+    venv_bin = str(Path(sys.executable).parent)
+    from day4 import manifest, model
+
+    env.update({
+        "PATH": f"{venv_bin}:/usr/local/bin:/usr/bin:/bin",
+        "HOME": str(layout.state),
+        "LANG": env.get("LANG", "C.UTF-8"),
+        "VIRTUAL_ENV": sys.prefix,
+        "TMPDIR": "/tmp",
+        "MPLBACKEND": "Agg",
+        "MPLCONFIGDIR": str(layout.state / "mpl"),
+        "IPYTHONDIR": str(layout.state / "ipython"),
+        "PYTHONDONTWRITEBYTECODE": "1",
+        "PYDEVD_DISABLE_FILE_VALIDATION": "1",
+        "DAY4_GRADING": "1",
+        "DAY4_OUTPUT_DIR": str(layout.work),
+        "DAY4_MANIFEST": str(manifest.manifest_path()),
+        "DAY4_GIT_SHA": git_sha or "nogit",
+    })
+    cache = getattr(model, "cache_dir", lambda: None)()
+    if cache is not None:
+        env["DAY4_MODEL_CACHE"] = str(cache)
+    return env
+
+
+def kernel_uid() -> int:
+    """A uid that owns nothing on the host, fresh per kernel (root launches only)."""
+    return KERNEL_UID_BASE + secrets.randbelow(1_000_000)
+
+
+def write_config(layout: Layout, *, env: dict[str, str], limits: dict, tmp_mb: int,
+                 attempt: int) -> Path:
+    """Write the launcher's configuration; return its path (in the grader-only folder)."""
+    uid = layout.uid
+    ro = readonly_binds()
+    hide = [g for g in _grader_locations() if _covered(g, ro)]
+    cfg = {
+        "new_root": str(layout.new_root),
+        "status": str(layout.launch / f"status-{attempt}.jsonl"),
+        "ro": ro,
+        "rw": [str(layout.work), str(layout.state), str(layout.ipc)],
+        "hide": hide,
+        "tmp_mb": tmp_mb,
+        "cwd": str(layout.work),
+        "env": env,
+        "limits": limits,
+        "kernel_uid": uid,
+        "kernel_gid": uid,
+        "chown": [str(layout.ipc / f"kernel-{attempt}.json")],
+    }
+    if os.geteuid() == 0 and attempt == 0:  # the kernel's uid must own its folders
+        for top in (layout.work, layout.state, layout.ipc):
+            for dirpath, dirnames, filenames in os.walk(top):
+                os.lchown(dirpath, uid, uid)
+                for n in filenames + dirnames:
+                    os.lchown(os.path.join(dirpath, n), uid, uid)
+    path = layout.launch / f"config-{attempt}.json"
+    path.write_text(json.dumps(cfg), encoding="utf-8")
+    return path
+
+
+def read_status(path: Path) -> dict:
+    """The launcher's last status record: ``{"ok": bool, "steps": [...], "error": ...}``."""
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+        return json.loads(lines[-1]) if lines else {"ok": False, "error": "the launcher wrote no status"}
+    except (OSError, ValueError) as exc:
+        return {"ok": False, "error": f"no launcher status ({exc})"}
