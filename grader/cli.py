@@ -109,10 +109,6 @@ def _missing_report(sub: Submission):
 
 def _grade_one(args):
     notebook, student, options = args[:3]
-    if len(args) > 3:  # --assignment: the assignment is fixed, whatever the notebook says
-        from .gradescope import pinned
-
-        return pinned(notebook, student, args[3], options)
     from .grade import grade_notebook
 
     return grade_notebook(notebook, student, options)
@@ -140,8 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="grade every notebook as this assignment: one whose metadata or file name "
                         "names another is a failure with that reason")
     p.add_argument("--secret-file", type=Path, metavar="PATH",
-                   help="the hidden-case secret (default: $DAY4_SECRET / $DAY4_SECRET_FILE, else "
-                        "[grading] seed_salt)")
+                   help="the hidden-case secret (default: $DAY4_SECRET_FILE / $DAY4_SECRET, else a "
+                        "fresh random nonce for this run; the report records each seed, --seed "
+                        "reproduces it)")
     p.add_argument("--no-sandbox", action="store_true",
                    help="run the kernel without the grading sandbox (debugging only)")
     p.add_argument("-j", "--jobs", type=int, default=1, metavar="N",
@@ -154,9 +151,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--interrupt-grace", type=float, metavar="S",
                    help="seconds a kernel gets to answer after a timeout interrupt before it is "
                         "killed and restarted (default 5)")
-    p.add_argument("--no-fs-sandbox", action="store_true",
-                   help="do not make the file system read-only for the kernel (writes outside the "
-                        "grading folder are then only detected, not blocked)")
     p.add_argument("--keep", action="store_true", help="keep each submission's temporary folder")
     return p
 
@@ -203,23 +197,33 @@ def main(argv: list[str] | None = None) -> int:
         limits = replace(limits, probe_timeout=args.probe_timeout)
     if args.interrupt_grace:
         limits = replace(limits, grace_s=args.interrupt_grace)
-    if args.no_fs_sandbox:
-        limits = replace(limits, readonly_fs=False)
     options = Options(limits=limits, seed=args.seed, keep=args.keep, keep_figures=args.html is not None)
     if args.no_sandbox:
-        from dataclasses import fields
+        options = replace(options, sandbox=False)
+        print("⚠ --no-sandbox: student code runs WITHOUT isolation; every report says so",
+              file=sys.stderr)
+    else:
+        from .sandbox import self_test
 
-        if "sandbox" in {f.name for f in fields(options)}:
-            options = replace(options, sandbox=False)
-        else:
-            options = replace(options, limits=replace(options.limits, readonly_fs=False))
+        ok, why = self_test()
+        if not ok:
+            print(f"grader: refusing to grade: the kernel sandbox is unavailable here ({why}). "
+                  f"Run where user namespaces are allowed, or pass --no-sandbox to grade without "
+                  f"isolation.", file=sys.stderr)
+            return 2
+    if secret is None:  # one nonce for the whole run, shared by every worker
+        from .plan import load_secret
+
+        try:
+            secret = load_secret().value
+        except ValueError as exc:
+            parser.error(str(exc))
     if secret is not None or args.assignment:
         from .gradescope import with_options
 
         options = with_options(options, secret=secret, assignment=args.assignment)
 
-    work = [(s.notebook, s.student, options) + ((args.assignment,) if args.assignment else ())
-            for s in subs]
+    work = [(s.notebook, s.student, options) for s in subs]   # options.assignment fixes the assignment
     reports = [_missing_report(s) for s in empty]
     show_progress = len(work) > 1 and not args.quiet and sys.stderr.isatty()
     try:
@@ -265,20 +269,83 @@ def _run(work: list, jobs: int, progress: bool) -> list:
                 out.append(_grade_one(item))
                 bar.advance(task)
             return out
-        ctx = multiprocessing.get_context("spawn")   # no fork of a process with threads
-        with concurrent.futures.ProcessPoolExecutor(min(jobs, len(work)), mp_context=ctx,
-                                                    initializer=_worker_init) as pool:
-            futures = {pool.submit(_grade_one, item): item for item in work}
-            for fut in concurrent.futures.as_completed(futures):
-                item = futures[fut]
-                try:
-                    out.append(fut.result())
-                except Exception as exc:  # a worker crash is the grader's problem
-                    from .grade import SubmissionReport
+        out += _pool_grade(work, jobs, lambda item: (bar.update(task, description=f"{item[1]}"),
+                                                     bar.advance(task)))
+    return out
 
-                    out.append(SubmissionReport(notebook=str(item[0]), student=item[1], assignment="",
-                                                grader_error=f"worker failed: {type(exc).__name__}: {exc}",
-                                                errors=[f"grader worker failed: {exc}"]))
-                bar.update(task, description=f"{item[1]}")
-                bar.advance(task)
+
+def _worker_died(item, why: str):
+    from .grade import CheckResult, SubmissionReport
+
+    msg = (f"the grading worker died while grading this notebook ({why}); it was graded alone in "
+           f"a fresh worker and died again — a graded failure, the other submissions are unaffected")
+    return SubmissionReport(notebook=str(item[0]), student=item[1], assignment="",
+                            checks=[CheckResult("submission", "the notebook could be graded", False,
+                                                0.0, 0.0, msg)], errors=[msg])
+
+
+def _pool_grade(work: list, jobs: int, done) -> list:
+    """Grade ``work`` in ``jobs`` worker processes; survive any worker dying.
+
+    A dead worker breaks the whole pool (``BrokenProcessPool``): the submissions that had no
+    report yet are graded again in a fresh pool; a submission that is in flight when a pool
+    breaks twice is graded alone, and if it kills its own worker too, that is its graded
+    failure. No report is lost; every worker's temporary folders live below one folder that is
+    removed at the end whatever happened.
+    """
+    import shutil
+    import tempfile
+    from concurrent.futures.process import BrokenProcessPool
+
+    from .grade import SubmissionReport
+
+    ctx = multiprocessing.get_context("spawn")   # no fork of a process with threads
+    scratch = tempfile.mkdtemp(prefix="day4-batch-")
+    old_tmp = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = scratch               # the workers' tempfile.gettempdir()
+    out: list = []
+    strikes: dict[int, int] = {}
+    pending = list(range(len(work)))
+    try:
+        while pending:
+            alone = [i for i in pending if strikes.get(i, 0) >= 2]
+            group = [i for i in pending if i not in alone]
+            batches = ([group] if group else []) + [[i] for i in alone]
+            pending = []
+            for batch in batches:
+                n = 1 if len(batch) == 1 else min(jobs, len(batch))
+                finished: set[int] = set()
+                broken = False
+                with concurrent.futures.ProcessPoolExecutor(n, mp_context=ctx,
+                                                            initializer=_worker_init) as pool:
+                    futures = {pool.submit(_grade_one, work[i]): i for i in batch}
+                    for fut in concurrent.futures.as_completed(futures):
+                        i = futures[fut]
+                        try:
+                            out.append(fut.result())
+                        except BrokenProcessPool:
+                            broken = True
+                            continue
+                        except Exception as exc:  # a worker-side failure is the grader's problem
+                            out.append(SubmissionReport(
+                                notebook=str(work[i][0]), student=work[i][1], assignment="",
+                                grader_error=f"worker failed: {type(exc).__name__}: {exc}",
+                                errors=[f"grader worker failed: {exc}"]))
+                        finished.add(i)
+                        done(work[i])
+                if broken:
+                    lost = [i for i in batch if i not in finished]
+                    for i in lost:
+                        strikes[i] = strikes.get(i, 0) + (2 if len(batch) == 1 else 1)
+                        if len(batch) == 1 and strikes[i] >= 3:
+                            out.append(_worker_died(work[i], "killed"))
+                            done(work[i])
+                        else:
+                            pending.append(i)
+    finally:
+        if old_tmp is None:
+            os.environ.pop("TMPDIR", None)
+        else:
+            os.environ["TMPDIR"] = old_tmp
+        shutil.rmtree(scratch, ignore_errors=True)
     return out

@@ -13,6 +13,8 @@ import pytest
 
 from day4 import manifest, metrics
 from grader import artifacts
+from grader import evidence as ev
+from grader.run import collect_files
 from grader.checks import registry
 from grader.checks.base import ArtifactCheck, Assignment, FunctionCheck, Verdict
 
@@ -54,9 +56,12 @@ def ctx(tmp_path: Path):
         base = dict(assignment=ASSIGNMENT, module=_module(), cases={"run": [{}, {}]},
                     expected={"run": [(T, ERR), (T, ERR)]},
                     student={"run": [(T, ERR), (T, 2 * ERR)]}, student_errors={"run": {}},
-                    output_dir=tmp_path, started=time.time() - 5,
+                    work=tmp_path, started=time.time() - 5,
                     thresholds={"lim": 1e-3, "metric_rtol": 0.02, "atol": 1e-8, "traj_rtol": 5e-4})
         base.update(kw)
+        # what the runner hands the judge: files read without symlinks, validated records
+        base["files"] = collect_files(tmp_path)
+        base["savefig"] = [r for r in (ev.savefig_record(x) for x in base.get("savefig", [])) if r]
         return artifacts.Context(**base)
     return make
 

@@ -1,5 +1,6 @@
-"""Grader pieces that need no kernel: static scan, seeds, notebook reading, probe files,
-comparisons at hostile arrays, discovery, reports."""
+"""Grader pieces that need no kernel: static scan, secret and seeds, notebook reading and its
+caps, the validation of probe records and arrays, files read without symlinks, comparisons
+at hostile arrays, discovery, reports."""
 from __future__ import annotations
 
 import json
@@ -11,7 +12,9 @@ import numpy as np
 import pytest
 
 from day4 import probe
-from grader import cli, execute, grade, report, sandbox
+from grader import cli, grade, plan, read, report
+from grader import evidence as ev
+from grader.sandbox import policy, scan
 from grader.checks import registry
 from grader.checks.base import FunctionCheck
 from fixtures import lab03
@@ -37,7 +40,7 @@ SCAN_CELLS = [
 
 
 def test_scan_finds_every_use_and_nothing_else():
-    hits = sandbox.scan_reference_use(SCAN_CELLS)
+    hits = scan.scan_reference_use(SCAN_CELLS)
     by_fn = {h["function"] for h in hits}
     assert {"gravity_comp_torque", "helper", "pd_torque"} <= by_fn
     assert "steady_state_error" not in by_fn and "shadow" not in by_fn
@@ -49,72 +52,149 @@ def test_scan_finds_every_use_and_nothing_else():
 
 def test_scan_of_the_correct_fixture_is_clean():
     nb = lab03.notebook()
-    assert sandbox.scan_reference_use(grade.code_sources(nb)) == []
+    assert scan.scan_reference_use(grade.code_sources(nb)) == []
 
 
 # -- seeds ---------------------------------------------------------------------
 
-def test_seed_depends_on_student_assignment_code_and_salt(monkeypatch):
-    nb = lab03.notebook()
-    s = grade.seed_for("alice", "03_gravity_comp_lab", nb)
-    assert s == grade.seed_for("alice", "03_gravity_comp_lab", nb)
-    assert s != grade.seed_for("bob", "03_gravity_comp_lab", nb)
-    assert s != grade.seed_for("alice", "03_gravity_comp_lab", lab03.notebook(edits={"pd": ("kp *", "kp*")}))
-    nb2 = lab03.notebook()
-    nb2.cells[1].outputs = [nbformat.v4.new_output("stream", text="output does not matter")]
-    assert s == grade.seed_for("alice", "03_gravity_comp_lab", nb2)
-    monkeypatch.setenv(grade.SALT_ENV, "a private salt")
-    assert s != grade.seed_for("alice", "03_gravity_comp_lab", nb)
+def test_seed_depends_on_secret_student_assignment_and_the_whole_file():
+    raw = nbformat.writes(lab03.notebook()).encode()
+    s = plan.seed_for(b"k" * 16, "alice", "03_gravity_comp_lab", raw)
+    assert s == plan.seed_for(b"k" * 16, "alice", "03_gravity_comp_lab", raw)
+    assert s != plan.seed_for(b"k" * 16, "bob", "03_gravity_comp_lab", raw)
+    assert s != plan.seed_for(b"j" * 16, "alice", "03_gravity_comp_lab", raw)
+    assert s != plan.seed_for(b"k" * 16, "alice", "04_computed_torque", raw)
+    # any byte of the file counts: answers stashed in metadata change the cases too
+    assert s != plan.seed_for(b"k" * 16, "alice", "03_gravity_comp_lab", raw.replace(b"{", b"{ ", 1))
     assert 0 <= s < 2 ** 63
 
 
+def test_secret_file_then_environment_then_a_fresh_nonce(monkeypatch, tmp_path):
+    monkeypatch.delenv(plan.SECRET_ENV, raising=False)
+    monkeypatch.delenv(plan.SECRET_FILE_ENV, raising=False)
+    nonce = plan.load_secret()
+    assert "nonce" in nonce.source and len(nonce.value) == 32
+    assert nonce.value != b"day4-2026"       # the old public salt is no input any more
+    monkeypatch.setenv(plan.SECRET_ENV, "from the environment")
+    assert plan.load_secret().value == b"from the environment"
+    f = tmp_path / "secret"
+    f.write_text("a" * 40 + "\n")
+    assert plan.load_secret(f).value == b"a" * 40
+    f.write_text("short")
+    with pytest.raises(ValueError, match="at least 16"):
+        plan.load_secret(f)
+    # no salt in the repository's manifest
+    from day4 import manifest
+
+    assert "seed_salt" not in manifest.load().get("grading", {})
+
+
 def test_check_rng_streams_are_independent():
-    a = grade.check_rng(1, "gc_torque").random(3)
-    b = grade.check_rng(1, "pd_torque").random(3)
+    a = plan.check_rng(1, "gc_torque").random(3)
+    b = plan.check_rng(1, "pd_torque").random(3)
     assert not np.allclose(a, b)
-    assert np.array_equal(a, grade.check_rng(1, "gc_torque").random(3))
+    assert np.array_equal(a, plan.check_rng(1, "gc_torque").random(3))
 
 
-def test_salt_never_reaches_the_kernel(monkeypatch, tmp_path):
-    monkeypatch.setenv(grade.SALT_ENV, "secret")
-    env = execute.kernel_env(tmp_path, tmp_path / "work", None)
-    assert grade.SALT_ENV not in env and env["DAY4_GRADING"] == "1"
-    assert env["DAY4_OUTPUT_DIR"] == str(tmp_path / "work") and "DAY4_GIT_DIR" not in env
-    assert str(execute.REPO_ROOT) in env["PYTHONPATH"].split(os.pathsep)
+def test_secret_never_reaches_the_kernel(monkeypatch, tmp_path):
+    monkeypatch.setenv(plan.SECRET_ENV, "s3cr3t-0f-th3-1nstructor")
+    monkeypatch.setenv("DAY4_TEST_TOKEN", "tok")
+    layout = policy.Layout(tmp_path)
+    env = policy.kernel_env(layout, git_sha=None)
+    assert plan.SECRET_ENV not in env and "DAY4_TEST_TOKEN" not in env
+    assert "s3cr3t" not in json.dumps(env)
+    assert env["DAY4_OUTPUT_DIR"] == str(layout.work) and env["HOME"] == str(layout.state)
+    assert "PYTHONPATH" not in env and env["DAY4_GIT_SHA"] == "nogit"
+
+
+def test_the_kernel_sees_the_runtime_not_the_grader():
+    import day4
+    import grader
+
+    ro = policy.readonly_binds()
+    runtime = os.path.realpath(Path(day4.__file__).parent)
+    assert runtime in ro
+    repo = os.path.realpath(Path(grader.__file__).parent.parent)
+    for hidden in ("grader", "solutions", "tests", "figures", "metrics", "src"):
+        p = os.path.join(repo, hidden)
+        assert not any(p == r or p.startswith(r.rstrip("/") + "/") for r in ro), p
+    assert repo not in ro and os.path.realpath(Path.home()) not in ro
 
 
 # -- reading notebooks -------------------------------------------------------------
 
-def test_read_notebook_errors_say_what_to_do(tmp_path):
-    p = tmp_path / "n.ipynb"
-    p.write_text('{"cells": [')
-    with pytest.raises(grade.NotebookError, match="not valid notebook JSON"):
-        grade.read_notebook(p)
-    p.write_text('[1, 2]')
-    with pytest.raises(grade.NotebookError, match="not a notebook"):
-        grade.read_notebook(p)
-    p.write_bytes(b"\xff\xfe\x00garbage")
-    with pytest.raises(grade.NotebookError, match="not UTF-8"):
-        grade.read_notebook(p)
+def _parse(text: str | bytes):
+    raw = text.encode() if isinstance(text, str) else text
+    return read.parse(raw, "n.ipynb")
 
 
-def test_read_notebook_normalises_odd_cells(tmp_path):
+@pytest.mark.parametrize("text, words", [
+    ('{"cells": [', "not valid notebook JSON"),
+    ("[1, 2]", "not a notebook (a list"),
+    (b"\xff\xfe\x00garbage", "not UTF-8"),
+    ('{"nbformat": "four", "cells": []}', '"nbformat" is "four"'),
+    ('{"nbformat": 7, "cells": []}', "nbformat 7"),
+    ('{"nbformat": 4, "cells": {}}', "no list of cells"),
+    ("[" * 100_000 + "]" * 100_000, "deeper than"),
+    ('{"nbformat": 4, "cells": [' + "[" * 70 + "]" * 70 + "]}", "deeper than"),
+])
+def test_read_refuses_malformed_files_with_a_reason(text, words):
+    with pytest.raises(read.NotebookError, match=words.replace("(", r"\(").replace("[", r"\[")):
+        _parse(text)
+
+
+def test_read_caps_code_before_parsing_it():
+    big = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell("x = 1\n" * 100_000)])
+    with pytest.raises(read.NotebookError, match="characters"):
+        _parse(nbformat.writes(big))
+
+
+def test_read_refuses_a_symlinked_or_huge_file(tmp_path):
+    real = tmp_path / "real.ipynb"
+    real.write_text(nbformat.writes(lab03.notebook()))
+    link = tmp_path / "03_gravity_comp_lab.ipynb"
+    link.symlink_to(real)
+    with pytest.raises(read.NotebookError, match="symbolic link"):
+        read.read_bytes(link)
+    with pytest.raises(read.NotebookError, match="MB"):
+        read.read_bytes(real, limit=100)
+
+
+def test_read_converts_nbformat_3():
+    v3 = {"nbformat": 3, "nbformat_minor": 0, "metadata": {"name": ""}, "worksheets": [{"cells": [
+        {"cell_type": "code", "input": "x = 1", "language": "python", "outputs": [], "metadata": {}},
+        {"cell_type": "markdown", "source": "# hi", "metadata": {}}]}]}
+    nb, text = _parse(json.dumps(v3))
+    assert [c.cell_type for c in nb.cells] == ["code", "markdown"] and nb.cells[0].source == "x = 1"
+    assert json.loads(text)["nbformat"] == 4
+
+
+def test_read_notebook_normalises_odd_cells():
     data = json.loads(nbformat.writes(lab03.notebook()))
     data["cells"][1]["source"] = ["import numpy as np\n", "x = 1"]
     data["cells"][2]["cell_type"] = "weird"
     del data["cells"][3]["metadata"]
-    p = tmp_path / "n.ipynb"
-    p.write_text(json.dumps(data))
-    nb, _ = grade.read_notebook(p)
+    data["cells"][4]["metadata"] = {"answers": [1, 2, 3], "tags": ["x"]}
+    data["metadata"]["stash"] = "hidden answers"
+    nb, text = _parse(json.dumps(data))
     assert nb.cells[1].source == "import numpy as np\nx = 1"
     assert nb.cells[2].cell_type == "raw" and nb.cells[3].metadata == {}
+    assert nb.cells[4].metadata == {"tags": ["x"]}
+    assert "hidden answers" not in text and "answers" not in text   # the kernel gets code, not stashes
 
 
-def test_assignment_from_metadata_else_stem(tmp_path):
+def test_assignment_from_metadata_else_stem_and_conflicts():
     nb = lab03.notebook(assignment=None)
-    assert grade.assignment_name(nb, Path("x/03_gravity_comp_lab.ipynb")) == "03_gravity_comp_lab"
+    assert read.assignment_named(nb, Path("x/03_gravity_comp_lab.ipynb")) == "03_gravity_comp_lab"
     nb = lab03.notebook()
-    assert grade.assignment_name(nb, Path("x/alice.ipynb")) == "03_gravity_comp_lab"
+    assert read.assignment_named(nb, Path("x/alice.ipynb")) == "03_gravity_comp_lab"
+    known = set(registry.assignments())
+    assert read.assignment_conflict(nb, Path("x/alice.ipynb"), "03_gravity_comp_lab", known) is None
+    why = read.assignment_conflict(nb, Path("x/alice.ipynb"), "04_computed_torque", known)
+    assert "submitted for '04_computed_torque'" in why
+    nb = lab03.notebook(assignment=None)
+    why = read.assignment_conflict(nb, Path("x/04_computed_torque.ipynb"), "03_gravity_comp_lab", known)
+    assert "named 04_computed_torque.ipynb" in why
 
 
 def test_unknown_assignment_is_a_graded_failure(tmp_path):
@@ -124,70 +204,110 @@ def test_unknown_assignment_is_a_graded_failure(tmp_path):
     assert r.checks[0].id == "assignment" and "unknown assignment '07_nope'" in r.checks[0].message
 
 
-# -- probe files ---------------------------------------------------------------
+# -- probe records and their arrays ------------------------------------------------
 
-def _req(tmp_path: Path, arrays: dict, info: dict | None, status: str = "done") -> execute.ProbeRequest:
-    base = tmp_path / "out-x"
-    if arrays is not None:
-        np.savez(str(base) + ".npz", **arrays)
-    if info is not None:
-        Path(str(base) + ".json").write_text(json.dumps(info))
-    return execute.ProbeRequest("x", tmp_path / "cases.json", base, status=status)
+def _npz(**arrays) -> str:
+    import base64
+    import io
 
-
-def test_probe_results_are_loaded_without_pickle(tmp_path):
-    base = tmp_path / "out-x"
-    np.save(tmp_path / "dummy.npy", np.zeros(1))
-    # an object array needs pickle: it must be refused, not executed
-    with open(str(base) + ".npz", "wb") as f:
-        np.savez(f, case0_out0=np.array([{"a": 1}], dtype=object))
-    Path(str(base) + ".json").write_text(json.dumps({"errors": {}, "missing": None}))
-    req = execute.ProbeRequest("x", tmp_path / "c.json", base, status="done")
-    res, errs, missing, problem = grade._load_probe(req, [1])
-    assert res == [None] and missing is None
-    assert problem is not None or errs
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return base64.b64encode(buf.getvalue()).decode()
 
 
-def test_probe_results_validation(tmp_path):
-    req = _req(tmp_path, {"case0_out0": np.ones(3), "case1_out0": np.array(["a", "b"]),
-                          "case2_out1": np.ones(2)},
-               {"errors": {"3": {"type": "NotImplementedError", "message": "x"},
-                           "4": {"type": "ValueError", "message": "bad"}, "zz": 1}, "missing": None})
-    res, errs, missing, problem = grade._load_probe(req, [1, 1, 2, 1, 1])
-    assert np.array_equal(res[0][0], np.ones(3))
-    assert res[1] is None and "not an array of numbers" in errs[1]
-    assert res[2] is None                           # case2_out0 missing
-    assert errs[3] == "not implemented yet" and errs[4] == "raised ValueError: bad"
-    assert problem is None and missing is None
+def test_npz_is_read_without_pickle_and_within_caps():
+    import base64
+    import io
+
+    assert ev.decode_npz(_npz(a=np.ones(3)))["a"].tolist() == [1, 1, 1]
+    with pytest.raises(ev.BadEvidence, match="not an array of numbers"):
+        ev.decode_npz(_npz(a=np.array([{"x": 1}], dtype=object)))
+    with pytest.raises(ev.BadEvidence, match="not an array of numbers"):
+        ev.decode_npz(_npz(a=np.array(["a", "b"])))
+    buf = io.BytesIO()
+    np.savez_compressed(buf, a=np.zeros(10_000_000))       # 80 MB that deflates to ~80 kB
+    with pytest.raises(ev.BadEvidence, match="compressed"):
+        ev.decode_npz(base64.b64encode(buf.getvalue()).decode())
+    with pytest.raises(ev.BadEvidence, match="over"):
+        ev.decode_npz(_npz(a=np.zeros(1000)), max_bytes=1000)
+    for junk in ("not base64!", base64.b64encode(b"PK\x03\x04garbage").decode(), 42):
+        with pytest.raises(ev.BadEvidence):
+            ev.decode_npz(junk)
 
 
-def test_probe_missing_function_and_no_report(tmp_path):
-    req = _req(tmp_path, {}, {"missing": probe.missing_message("pd_torque"), "errors": {}})
-    assert grade._load_probe(req, [1])[2] == "function pd_torque is not defined — was its cell deleted or renamed?"
-    (tmp_path / "b").mkdir()
-    req = _req(tmp_path / "b", None, None)
-    assert "no readable report" in grade._load_probe(req, [1])[3]
-    req = execute.ProbeRequest("x", tmp_path, tmp_path / "none", status="timeout", message="slow")
-    assert grade._load_probe(req, [1])[3] == "slow"
+def test_npz_header_that_lies_about_its_shape_is_refused():
+    import base64
+    import io
+    import zipfile
+
+    arr = io.BytesIO()
+    np.lib.format.write_array(arr, np.zeros(4))
+    header_forged = arr.getvalue().replace(b"'shape': (4,)", b"'shape': (9999999,)")
+    z = io.BytesIO()
+    with zipfile.ZipFile(z, "w", zipfile.ZIP_STORED) as zf:
+        zf.writestr("a.npy", header_forged)
+    with pytest.raises(ev.BadEvidence):
+        ev.decode_npz(base64.b64encode(z.getvalue()).decode())
 
 
-def test_probe_run_in_process(tmp_path):
-    """day4.probe.run against a namespace: results, errors, a missing function."""
+def test_probe_record_validation():
+    rec = {"kind": "probe", "check": "x", "missing": None, "npz": _npz(
+        case0_out0=np.ones(3), case2_out1=np.ones(2)),
+        "errors": {"3": {"type": "NotImplementedError", "message": "x"},
+                   "4": {"type": "ValueError", "message": "bad"}, "zz": 1}}
+    res = ev.probe_result("x", [1, 1, 2, 1, 1], rec)
+    assert res.status == "done" and np.array_equal(res.results[0][0], np.ones(3))
+    assert res.results[1] is None and res.results[2] is None     # case2_out0 missing
+    assert res.errors[3] == "not implemented yet" and res.errors[4] == "raised ValueError: bad"
+    bad = ev.probe_result("x", [1], {"npz": "@@@"})
+    assert bad.status == "bad" and "could not be accepted" in bad.message
+    gone = ev.probe_result("x", [1], {"missing": probe.missing_message("pd_torque")})
+    assert gone.missing == "function pd_torque is not defined — was its cell deleted or renamed?"
+
+
+def test_probe_in_process():
+    """day4.probe.call_check against a namespace: results, errors, a missing function."""
     chk = registry.find("pd_torque")
     cases = chk.cases(np.random.default_rng(0), True)
-    (tmp_path / "c.json").write_text(json.dumps(cases))
     ns = {"pd_torque": lambda q, qd, qdes, kp, kd: kp * (qdes - q) - kd * qd}
-    probe.run("pd_torque", str(tmp_path / "c.json"), str(tmp_path / "o"), ns)
-    res, errs, missing, problem = grade._load_probe(
-        execute.ProbeRequest("pd_torque", tmp_path / "c.json", tmp_path / "o", status="done"),
-        [1] * len(cases))
-    assert all(r is not None for r in res) and not errs
+    res = ev.probe_result("pd_torque", [1] * len(cases), probe.call_check("pd_torque", cases, ns))
+    assert all(r is not None for r in res.results) and not res.errors
     ns = {"pd_torque": lambda *a: (_ for _ in ()).throw(SystemExit(3))}
-    probe.run("pd_torque", str(tmp_path / "c.json"), str(tmp_path / "p"), ns)
-    info = json.loads((tmp_path / "p.json").read_text())
-    assert info["errors"]["0"]["type"] == "SystemExit"
-    probe.run("pd_torque", str(tmp_path / "c.json"), str(tmp_path / "q"), {})
-    assert "is not defined" in json.loads((tmp_path / "q.json").read_text())["missing"]
+    rec = probe.call_check("pd_torque", cases, ns)
+    assert rec["errors"]["0"]["type"] == "SystemExit"
+    assert "is not defined" in probe.call_check("pd_torque", cases, {})["missing"]
+    src = probe.cell_source({"pd_torque": cases})
+    assert src.startswith("__import__('day4.probe')") and "\n" not in src
+
+
+def test_savefig_records_are_validated():
+    good = {"path": "/w/figures/f.png", "sha256": "a" * 64, "axes": [
+        {"xscale": "linear", "yscale": "log", "lines": [{"gid": "g", "label": "l", "x": [0, 1], "y": [1, 2]}]}]}
+    r = ev.savefig_record(good)
+    assert r["axes"][0]["lines"][0]["y"].tolist() == [1.0, 2.0]
+    for bad in ({**good, "path": 3}, {**good, "sha256": "short"}, {**good, "axes": "x"},
+                {**good, "axes": [{"lines": [1]}]}, {**good, "axes": [{}] * 100}):
+        assert ev.savefig_record(bad) is None
+    junk = {**good, "axes": [{"lines": [{"gid": "g", "x": ["a"], "y": [[1]]}]}]}
+    assert ev.savefig_record(junk)["axes"][0]["lines"][0]["x"] is None
+
+
+def test_work_files_are_read_without_following_symlinks(tmp_path):
+    work = tmp_path / "work"
+    (work / "figures").mkdir(parents=True)
+    secret = tmp_path / "id_rsa"
+    secret.write_text("PRIVATE KEY")
+    (work / "figures" / "ok.png").write_bytes(b"png")
+    (work / "figures" / "link.png").symlink_to(secret)
+    (work / "metrics").symlink_to(tmp_path)
+    os.mkfifo(work / "figures" / "fifo.png")
+    assert ev.read_work_file(work, "figures/ok.png", 100).data == b"png"
+    assert "symlink" in ev.read_work_file(work, "figures/link.png", 100)
+    assert "symlink" in ev.read_work_file(work, "metrics/id_rsa", 100)
+    assert "not a regular file" in ev.read_work_file(work, "figures/fifo.png", 100)
+    assert "limit" in ev.read_work_file(work, "figures/ok.png", 2)
+    assert ev.read_work_file(work, "figures/none.png", 100) == "missing"
+    assert "plain relative" in ev.read_work_file(work, "../id_rsa", 100)
 
 
 # -- compare never crashes on hostile arrays -----------------------------------------
@@ -207,7 +327,7 @@ def _hostile_results(expected: tuple) -> list[tuple]:
 def test_compare_at_hostile_arrays_is_a_verdict(check_id):
     chk = registry.find(check_id)
     case = chk.cases(np.random.default_rng(0), True)[0]
-    exp = grade._expect(chk, case)
+    exp = plan.expect(chk, case)
     for got in _hostile_results(exp):
         v = chk.compare(case, exp, got)
         assert isinstance(v.passed, bool) and isinstance(v.message, str)
@@ -293,8 +413,9 @@ def test_html_escapes_student_text(tmp_path, monkeypatch):
 def test_gradebook_columns_and_formula_injection(tmp_path):
     report.write_gradebook([_report("=HYPERLINK(1)", "m"), _report("bob", "m")], tmp_path / "g.csv")
     rows = (tmp_path / "g.csv").read_text().splitlines()
-    assert rows[0] == "student,03_gravity_comp_lab:gc_torque,03_gravity_comp_lab:figure,total,max,flags"
-    assert rows[1].startswith("'=HYPERLINK(1),1,0,1,3,")
+    assert rows[0] == ("student,03_gravity_comp_lab:total,03_gravity_comp_lab:gc_torque,"
+                       "03_gravity_comp_lab:figure,total,max,flags")
+    assert rows[1].startswith("'=HYPERLINK(1),1,1,0,1,3,")
     assert "integrity" in rows[1]
 
 
@@ -307,23 +428,6 @@ def test_json_shape():
     assert set(s["checks"][0]) == {"id", "title", "passed", "points", "max_points", "message"}
     assert "figures" not in s
     json.dumps(d)
-
-
-# -- sandbox helpers ---------------------------------------------------------------
-
-def test_snapshot_diff(tmp_path):
-    (tmp_path / "a").write_text("1")
-    before = sandbox.snapshot(tmp_path)
-    (tmp_path / "b").write_text("2")
-    (tmp_path / "a").write_text("11")
-    assert sandbox.changed_files(before, sandbox.snapshot(tmp_path)) == ["+ b", "~ a"]
-
-
-def test_kernel_argv_wraps_the_kernelspec():
-    cmd = sandbox.kernel_argv(["/py", "-m", "ipykernel_launcher", "-f", "c.json"], capture="/c",
-                              writable=["/w"], memory_mb=10, cpu_s=5, readonly_fs=True)
-    assert cmd[:3] == ["/py", "-m", "grader.sandbox"]
-    assert cmd[cmd.index("--"):] == ["--", "-m", "ipykernel_launcher", "-f", "c.json"]
 
 
 def test_environment_reports_drift(tmp_path, monkeypatch, capsys):
