@@ -140,15 +140,73 @@ def _hook_metrics(mod) -> None:
     mod.log_row = log_row
 
 
+HOOKS = {"matplotlib.figure": _hook_matplotlib, "day4.metrics": _hook_metrics}
+
+
+def install_hooks() -> None:
+    """Hook the modules below on import — or now, when a warm parent imported them already."""
+    pending = {}
+    for name, hook in HOOKS.items():
+        mod = sys.modules.get(name)
+        if mod is not None:
+            try:
+                hook(mod)
+            except Exception:
+                pass
+        else:
+            pending[name] = hook
+    if pending:
+        sys.meta_path.insert(0, _PostImport(pending))
+
+
 def main(argv: list[str]) -> None:
+    """A cold start: hooks, then ipykernel_launcher as ``python -m`` would run it."""
     import runpy
 
-    sys.meta_path.insert(0, _PostImport({"matplotlib.figure": _hook_matplotlib,
-                                         "day4.metrics": _hook_metrics}))
+    install_hooks()
     sys.argv = ["ipykernel_launcher", *argv]
     if sys.path and sys.path[0] in ("", os.getcwd()):
         sys.path.pop(0)  # as ipykernel_launcher does: the cwd is not a package source
     runpy.run_module("ipykernel_launcher", run_name="__main__", alter_sys=True)
+
+
+def run_forked(argv: list[str], env: dict[str, str]) -> None:
+    """A warm start, in a process forked from a parent that imported everything already:
+    this submission's environment, fresh random state, hooks, then the kernel. Never returns."""
+    import random
+
+    os.environ.clear()
+    os.environ.update(env)
+    random.seed()
+    try:
+        import numpy as np
+
+        np.random.seed()
+    except ImportError:
+        pass
+    install_hooks()
+    code = 0
+    try:
+        from ipykernel.kernelapp import IPKernelApp
+
+        sys.argv = ["ipykernel_launcher", *argv]
+        app = IPKernelApp.instance()
+        app.initialize(argv)
+        app.start()
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 0
+    except BaseException:
+        import traceback
+
+        traceback.print_exc()
+        code = 1
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except Exception:
+            pass
+        os._exit(code)
 
 
 if __name__ == "__main__":

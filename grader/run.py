@@ -65,6 +65,7 @@ class Limits:
     nproc: int = 64
     nofile: int = 512
     fsize_mb: int = 128
+    warm: bool = True             # fork kernels from a warm parent (same sandbox, faster)
 
     @classmethod
     def from_manifest(cls) -> "Limits":
@@ -103,13 +104,21 @@ class _CappedClient(AsyncKernelClient):
 
 
 class _Manager(AsyncKernelManager):
-    """Starts our command (launcher → day4.kernel_boot), not the kernelspec's."""
+    """Starts our command (launcher → day4.kernel_boot), not the kernelspec's; interrupts by
+    message on the control channel (the kernel is in its own PID namespace, and a warm
+    kernel is not even jupyter_client's child)."""
 
     kernel_cmd_override: list[str] = []
 
     def format_kernel_cmd(self, extra_arguments=None):
         conn = self.connection_file
         return [a.replace("{connection_file}", conn) for a in self.kernel_cmd_override]
+
+    async def interrupt_kernel(self) -> None:  # type: ignore[override]
+        if self.has_kernel:
+            msg = self.session.msg("interrupt_request", content={})
+            self._connect_control_socket()
+            self.session.send(self._control_socket, msg)
 
 
 def first_line(source: str) -> str:
@@ -139,6 +148,75 @@ def prepare(layout: policy.Layout, notebook_json: str, notebook_name: str) -> Pa
     return layout.work
 
 
+class WarmParent:
+    """This grader process's warm parent (:mod:`grader.sandbox.zygote`), started on first use.
+
+    One per grading process (each ``-j`` worker has its own); it dies with this process.
+    ``None`` from :meth:`get` when it cannot start: kernels then start cold (slower, the same
+    sandbox).
+    """
+
+    _proc = None
+    _socket: Path | None = None
+    _failed = ""
+
+    @classmethod
+    def get(cls) -> Path | None:
+        import atexit
+        import subprocess
+        import tempfile
+
+        if cls._proc is not None and cls._proc.poll() is None:
+            return cls._socket
+        if cls._failed:
+            return None
+        folder = Path(tempfile.mkdtemp(prefix="day4-warm-"))
+        sock = folder / "zygote.sock"
+        env = {k: v for k, v in os.environ.items() if k in policy.KERNEL_ENV_PASS or k in ("PATH", "HOME")}
+        env.update({"MPLBACKEND": "Agg", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+                    "MKL_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1",
+                    "MPLCONFIGDIR": str(folder / "mpl")})
+        for f in _mpl_font_cache():
+            (folder / "mpl").mkdir(exist_ok=True)
+            import shutil
+
+            shutil.copy2(f, folder / "mpl")
+        log = open(folder / "zygote.log", "ab")
+        try:
+            proc = subprocess.Popen([sys.executable, "-I", "-m", "grader.sandbox.zygote", str(sock)],
+                                    stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=log,
+                                    env=env, cwd=str(folder))
+        except OSError as exc:
+            cls._failed = str(exc)
+            return None
+        finally:
+            log.close()
+        line = proc.stdout.readline().decode(errors="replace").strip() if proc.stdout else ""
+        if line != "ready":
+            proc.kill()
+            cls._failed = line or f"exit status {proc.wait()}"
+            return None
+        cls._proc, cls._socket = proc, sock
+
+        def stop(p=proc, d=folder):
+            import shutil
+
+            p.kill()
+            p.wait()
+            shutil.rmtree(d, ignore_errors=True)
+        atexit.register(stop)
+        return sock
+
+    @classmethod
+    def rss_mb(cls) -> float | None:
+        try:
+            import psutil
+
+            return psutil.Process(cls._proc.pid).memory_info().rss / 1e6 if cls._proc else None
+        except Exception:
+            return None
+
+
 class _Runner:
     def __init__(self, nb: nbformat.NotebookNode, layout: policy.Layout, limits: Limits,
                  env: dict[str, str], cases: dict[str, list[dict]], n_outputs: dict[str, list[int]],
@@ -166,13 +244,19 @@ class _Runner:
         return self.deadline - time.monotonic()
 
     def _command(self) -> tuple[list[str], Path | None]:
-        kernel = [sys.executable, "-m", "day4.kernel_boot", "-f", "{connection_file}", *KERNEL_ARGS]
+        args = ["-f", "{connection_file}", *KERNEL_ARGS]
+        kernel = [sys.executable, "-m", "day4.kernel_boot", *args]
         if not self.use_sandbox:
             return kernel, None
         cfg = policy.write_config(self.layout, env=self.env, limits=self.limits.launcher(),
                                   tmp_mb=self.limits.tmp_mb, attempt=self.attempt)
         status = self.layout.launch / f"status-{self.attempt}.jsonl"
-        # -I: the launcher runs as the grader; nothing in its cwd or environment may shadow it
+        warm = WarmParent.get() if self.limits.warm else None
+        # -I: these run as the grader; nothing in their cwd or environment may shadow them
+        if warm is not None:
+            self.evidence.timings["warm_parent_rss_mb"] = WarmParent.rss_mb() or 0.0
+            return [sys.executable, "-I", "-m", "grader.sandbox.warm_client", str(warm), str(cfg),
+                    "--", *args], status
         return [sys.executable, "-I", "-m", "grader.sandbox.launcher", str(cfg), "--", *kernel], status
 
     async def start(self) -> None:

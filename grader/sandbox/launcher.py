@@ -353,11 +353,12 @@ def _become_kernel(cfg: dict, status: Status, as_root: bool) -> None:
     status.step(who + ", no capabilities, no_new_privs")
 
 
-def enter(cfg: dict, status_fd: int | None = None) -> Status:
+def enter(cfg: dict, status_fd: int | None = None, watch: int | None = None) -> Status:
     """Create the sandbox and return *in the kernel process* (the only one that returns).
 
-    Must be called in a single-threaded process. On failure in strict mode the caller's
-    process exits with :data:`EXIT_SANDBOX_FAILED` after writing the reason to the status fd.
+    Must be called in a single-threaded process. On failure the caller's process exits with
+    :data:`EXIT_SANDBOX_FAILED` after writing the reason to the status fd. ``watch``: a socket
+    whose EOF ends the sandbox (the warm parent's clients); the exit status is sent on it.
     """
     status = Status(status_fd)
     if os.geteuid() == 0:  # e.g. the connection file jupyter_client wrote 0600 for root
@@ -383,7 +384,7 @@ def enter(cfg: dict, status_fd: int | None = None) -> Status:
     except (SandboxError, OSError) as exc:
         _fail(status, strict, f"namespaces unavailable: {exc}")
         return status
-    _fork_init(cfg, status, as_root)
+    _fork_init(cfg, status, as_root, watch)
     return status
 
 
@@ -394,10 +395,39 @@ def _fail(status: Status, strict: bool, why: str) -> None:
         os._exit(EXIT_SANDBOX_FAILED)
 
 
-def _forward_and_wait(child: int, forward: tuple[int, ...]) -> int:
-    """Relay ``forward`` signals to ``child``; return its exit status as a shell would."""
-    for sig in forward:
-        signal.signal(sig, lambda s, f: _kill_quietly(child, s))
+def _wait(child: int, watch: int | None) -> int:
+    """Wait for ``child``; if ``watch`` (a socket to whoever owns this sandbox) reaches EOF
+    first, kill the child. Returns its exit status as a shell would, and sends it on ``watch``."""
+    import select
+
+    if watch is not None:
+        try:
+            pidfd = os.pidfd_open(child)
+        except (AttributeError, OSError):
+            pidfd = None
+        poller = select.poll()
+        poller.register(watch, select.POLLIN | select.POLLHUP)
+        if pidfd is not None:
+            poller.register(pidfd, select.POLLIN)
+        while True:
+            try:
+                events = poller.poll(None if pidfd is not None else 200)
+            except InterruptedError:
+                continue
+            if any(fd == watch for fd, _ in events):
+                try:
+                    gone = os.read(watch, 1) == b""
+                except OSError:
+                    gone = True
+                if gone:
+                    _kill_quietly(child, signal.SIGKILL)
+                    break
+            if pidfd is not None and any(fd == pidfd for fd, _ in events):
+                break
+            if pidfd is None:
+                done, _ = os.waitpid(child, os.WNOHANG)
+                if done:
+                    break
     while True:
         try:
             _, st = os.waitpid(child, 0)
@@ -406,7 +436,13 @@ def _forward_and_wait(child: int, forward: tuple[int, ...]) -> int:
             return 1
         except InterruptedError:
             continue
-    return os.waitstatus_to_exitcode(st) if os.WIFEXITED(st) else 128 + os.WTERMSIG(st)
+    code = os.waitstatus_to_exitcode(st) if os.WIFEXITED(st) else 128 + os.WTERMSIG(st)
+    if watch is not None:
+        try:
+            os.write(watch, bytes([code & 0xFF]))
+        except OSError:
+            pass
+    return code
 
 
 def _kill_quietly(pid: int, sig: int) -> None:
@@ -416,17 +452,20 @@ def _kill_quietly(pid: int, sig: int) -> None:
         pass
 
 
-def _fork_init(cfg: dict, status: Status, as_root: bool) -> None:
+def _fork_init(cfg: dict, status: Status, as_root: bool, watch: int | None) -> None:
     pid = os.fork()
     if pid:
-        # The launcher: jupyter_client's handle on the kernel. SIGINT reaches the kernel
-        # directly (its process group); SIGTERM/SIGHUP end the whole sandbox.
+        # The launcher: the grader's handle on the kernel (jupyter_client's process, or the
+        # warm parent's child holding the warm client's socket). Interrupts are messages on
+        # the kernel's control channel; SIGTERM/SIGHUP or the socket closing end the sandbox.
         status.close()
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         for sig in (signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, lambda s, f: _kill_quietly(pid, signal.SIGKILL))
-        os._exit(_forward_and_wait(pid, ()))
+        os._exit(_wait(pid, watch))
     # init: PID 1 of the new PID namespace
+    if watch is not None:
+        os.close(watch)
     try:
         _libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)  # dies with the launcher
         new_root = _build_root(cfg, status, as_root)

@@ -1,0 +1,77 @@
+"""Warm kernels: forked from one warm parent, each into a fresh sandbox, sharing nothing.
+
+Two notebooks are graded one after the other by the same grader process (so by the same warm
+parent): the first leaves every kind of trace it can — a module global, a monkeypatched numpy,
+an environment variable, a file in its /tmp, a file in its HOME — and the second asserts, cell
+by cell, that it sees none of them. Both run in the real sandbox (the report says so).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import nbformat
+import pytest
+
+from grader import grade, run
+from grader.sandbox import self_test
+
+pytestmark = pytest.mark.slow
+
+LEAVE = [
+    "import numpy as np, os, day4.model\n"
+    "np.zeros = lambda *a, **k: 'patched'\n"
+    "np._day4_trace = 1\n"
+    "day4.model._day4_trace = 1\n"
+    "os.environ['DAY4_TRACE'] = '1'\n"
+    "open('/tmp/day4_trace', 'w').write('x')\n"
+    "open(os.path.expanduser('~/day4_trace'), 'w').write('x')",
+    "assert np.zeros(2) == 'patched' and os.path.exists('/tmp/day4_trace'), 'TRACE NOT SET'",
+]
+CHECK = [
+    "import numpy as np, os, day4.model",
+    "assert not hasattr(np, '_day4_trace') and np.zeros(2).shape == (2,), 'LEAK: numpy'",
+    "assert not hasattr(day4.model, '_day4_trace'), 'LEAK: module global'",
+    "assert 'DAY4_TRACE' not in os.environ, 'LEAK: environment'",
+    "assert not os.path.exists('/tmp/day4_trace'), 'LEAK: /tmp'",
+    "assert not os.path.exists(os.path.expanduser('~/day4_trace')), 'LEAK: HOME'",
+    "import random; print(random.random())",
+]
+
+
+def _nb(path: Path, cells: list[str]) -> Path:
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(c) for c in cells],
+                                  metadata={"day4": {"assignment": "01_mj_rne"}})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(nbformat.writes(nb))
+    return path
+
+
+def test_a_warm_kernel_sees_nothing_of_the_previous_one(tmp_path):
+    ok, why = self_test()
+    assert ok, f"the sandbox must work on this machine (CI runs as root): {why}"
+    opts = grade.Options(seed=1)
+    assert opts.limits.warm
+    first = grade.grade_notebook(_nb(tmp_path / "a" / "n.ipynb", LEAVE), "a", opts)
+    assert first.grader_error is None, first.errors
+    assert run.WarmParent.get() is not None, run.WarmParent._failed
+    assert "warm_parent_rss_mb" in first.timings
+    assert not [e for e in first.cell_errors if "TRACE" in e["evalue"]], first.cell_errors
+    second = grade.grade_notebook(_nb(tmp_path / "b" / "n.ipynb", CHECK), "b", opts)
+    assert second.grader_error is None, second.errors
+    leaks = [e["evalue"] for e in second.cell_errors if "LEAK" in e["evalue"]]
+    assert leaks == [], leaks
+    for r in (first, second):
+        assert "seccomp" in r.sandbox and "no capabilities" in r.sandbox, r.sandbox
+
+
+def test_cold_and_warm_kernels_grade_alike(tmp_path):
+    """The same notebook, one kernel cold and one warm: the same verdicts."""
+    from fixtures import lab03
+
+    nb = lab03.write(lab03.notebook(), tmp_path / "s")
+    warm = grade.grade_notebook(nb, "s", grade.Options(seed=5))
+    cold_limits = grade.Options().limits
+    cold_limits.warm = False
+    cold = grade.grade_notebook(nb, "s", grade.Options(seed=5, limits=cold_limits))
+    assert [(c.id, c.passed) for c in warm.checks] == [(c.id, c.passed) for c in cold.checks]
+    assert warm.score == cold.score == warm.max_score, (warm.errors, cold.errors)
