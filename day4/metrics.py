@@ -7,8 +7,9 @@ guarantees the ``echo`` lacks:
   metric)`` instead of appending a duplicate; rows of other runs, commits or metrics stay;
 * **atomic** — the new table is written to a temp file in the same folder, fsync'ed and
   ``os.replace``'d over the old one: a crash mid-write leaves the old file, never half a file;
-* **concurrent** — a ``filelock.FileLock`` on ``metrics.csv.lock`` serializes the
-  read-modify-write, so two writers at once (two notebooks, the grader) lose nothing.
+* **concurrent** — an exclusive lock on ``metrics.csv.lock`` serializes the
+  read-modify-write, so two writers at once (two notebooks, the grader) lose nothing; the
+  lock file is removed again when the write is done (no ``.lock`` debris in ``metrics/``).
 
 A malformed existing file is never overwritten: it is moved aside to
 ``metrics.csv.corrupt-<YYYYmmddTHHMMSS>`` with a :class:`MetricsWarning`, and a fresh file
@@ -50,15 +51,22 @@ Example:
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import datetime as _dt
 import io
 import os
 import tempfile
+import time
 import warnings
 from pathlib import Path
 
 from filelock import FileLock, Timeout
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: filelock alone (its lock file then stays behind)
+    fcntl = None
 
 from . import gitinfo, outputs
 
@@ -187,6 +195,47 @@ def _field(name: str, value: object) -> str:
     return s
 
 
+@contextlib.contextmanager
+def _exclusive(lock_file: str, timeout: float = LOCK_TIMEOUT_S):
+    """Hold an exclusive lock on ``lock_file`` and delete it on release (no debris left).
+
+    POSIX: ``flock`` on the file, then check the locked descriptor is still the file at that
+    path (a previous holder may have unlinked it while we waited); if not, retry. The holder
+    unlinks the file *while* holding it, so every writer always locks the same live inode.
+    Elsewhere: :class:`filelock.FileLock`. Raises :class:`filelock.Timeout` after ``timeout`` s.
+    """
+    if fcntl is None:
+        with FileLock(lock_file, timeout=timeout):
+            yield
+        return
+    deadline = time.monotonic() + timeout
+    while True:
+        fd = os.open(lock_file, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            if time.monotonic() > deadline:
+                raise Timeout(lock_file) from None
+            time.sleep(0.01)
+            continue
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(lock_file))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # we locked an unlinked inode: take the live one
+    try:
+        yield
+    finally:
+        try:
+            os.unlink(lock_file)
+        except OSError:
+            pass
+        os.close(fd)  # releases the flock
+
+
 def log_row(
     *,
     run_id: str,
@@ -224,9 +273,9 @@ def log_row(
     row = {k: _field(k, row[k]) for k in COLUMNS}
     p = Path(path) if path is not None else outputs.metrics_path()
     p.parent.mkdir(parents=True, exist_ok=True)
-    lock = FileLock(str(p) + ".lock", timeout=LOCK_TIMEOUT_S)
+    lock_file = str(p) + ".lock"
     try:
-        with lock:
+        with _exclusive(lock_file):
             try:
                 text = _read_text(p)
                 rows = [] if text is None else _parse(text, p)
@@ -247,7 +296,7 @@ def log_row(
             _write_atomic(p, out)
     except Timeout:
         raise TimeoutError(
-            f"another process has held {lock.lock_file} for {LOCK_TIMEOUT_S:.0f} s while "
+            f"another process has held {lock_file} for {LOCK_TIMEOUT_S:.0f} s while "
             f"writing {p.name}; is a notebook or the grader stuck?"
         ) from None
     return row

@@ -17,10 +17,12 @@ GC = dict(color="C0", label="PD + gravity comp")
 FLOOR = 1e-12  # rad: |e| below this is drawn at the floor of the log axis
 
 
-def _finish(fig, axes, column_titles: tuple[str, str], title: str, path) -> matplotlib.figure.Figure:
+def _finish(fig, axes, column_titles: tuple[str, ...], title: str, path,
+            legend_loc: str = "lower right") -> matplotlib.figure.Figure:
     """Shared layout of the two-column course figures: legends, titles, labels, save."""
     for ax in axes[:, 0]:
-        ax.legend(loc="lower right", fontsize=9)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc=legend_loc, fontsize=9)
     for ax, text in zip(axes[0], column_titles):
         ax.set_title(text, fontsize=10)
     for ax in axes[-1]:
@@ -33,38 +35,73 @@ def _finish(fig, axes, column_titles: tuple[str, str], title: str, path) -> matp
     return fig
 
 
+PAYLOAD = dict(color="C1", label="PD + gravity comp, unmodeled payload")
+
+
 def plot_tracking_error(
     t: np.ndarray,
     err_no_gc: np.ndarray,
     err_gc: np.ndarray,
     *,
+    err_payload: np.ndarray | None = None,
+    sag_pred: np.ndarray | None = None,
+    payload_pred: np.ndarray | None = None,
     push_window: tuple[float, float] = (2.0, 3.0),
     joints: tuple[int, ...] = (1, 3),
     title: str = "",
     path: str | Path | None = None,
 ) -> matplotlib.figure.Figure:
-    """The lab figure: |error| of joints 2 and 4 with and without gravity comp.
+    """The lab figure: the error of joints 2 and 4 with and without gravity comp.
 
     Left column: |q − q_home| on a log axis over the whole run — the uncompensated arm sags
-    to a constant offset, the compensated one holds to machine precision until the push.
+    to a constant offset, the compensated one holds to machine precision (drawn at the
+    labelled 1e-12 floor) until the push.
+    Middle column (when ``err_payload`` is given): the signed error in mrad on a linear axis —
+    no comp, exact comp, comp with the unmodeled payload — with the hand predictions dashed:
+    ``sag_pred`` = −K_p⁻¹ g(q_home) and ``payload_pred`` = −K_p⁻¹ J_pᵀ m g (rad, (7,) each).
     Right column: the push itself, as the change from each run's pre-push value in mrad
-    (the 1 N push is ~1 mrad, invisible next to a 0.15 rad sag on any shared axis).
-    Series gids: ``j2_nogc``, ``j2_gc``, ``j4_nogc``, ``j4_gc`` (the log-axis lines).
+    (the 1 N push is ~1 mrad, invisible next to the sag on any shared axis).
+    Series gids: ``j2_nogc``, ``j2_gc``, ``j4_nogc``, ``j4_gc`` (the log-axis lines, |e| in
+    rad); the other lines carry other gids (``…_mrad``, ``…_pred``) or none.
     """
     t = np.asarray(t)
-    fig, axes = plt.subplots(len(joints), 2, figsize=(11, 3.2 * len(joints)), sharex="col",
-                             gridspec_kw={"width_ratios": [1.6, 1]}, squeeze=False)
+    middle = err_payload is not None
+    ncol = 3 if middle else 2
+    fig, axes = plt.subplots(len(joints), ncol, figsize=(15 if middle else 11, 3.2 * len(joints)),
+                             sharex="col", squeeze=False,
+                             gridspec_kw={"width_ratios": [1.4, 1.2, 1] if middle else [1.6, 1]})
     t0, t1 = push_window
     k0 = max(int(np.searchsorted(t, t0)) - 1, 0)
     zoom = (t >= t0 - 0.5) & (t <= t1 + 1.5)
+    runs = [(err_no_gc, NO_GC, "nogc"), (err_gc, GC, "gc")]
+    if middle:
+        runs.append((err_payload, PAYLOAD, "payload"))
     for row, j in enumerate(joints):
-        ax, az = axes[row]
-        for err, style, tag in ((err_no_gc, NO_GC, "nogc"), (err_gc, GC, "gc")):
+        ax, az = axes[row, 0], axes[row, -1]
+        am = axes[row, 1] if middle else None
+        for err, style, tag in runs:
             e = np.asarray(err)[:, j]
-            line, = ax.plot(t, np.maximum(np.abs(e), FLOOR), lw=1.6, color=style["color"],
-                            label=f"joint {j + 1} · {style['label']}")
-            line.set_gid(f"j{j + 1}_{tag}")
+            if tag != "payload":
+                line, = ax.plot(t, np.maximum(np.abs(e), FLOOR), lw=1.6, color=style["color"],
+                                label=f"joint {j + 1} · {style['label']}")
+                line.set_gid(f"j{j + 1}_{tag}")
+            if am is not None:
+                lm, = am.plot(t, 1e3 * e, lw=1.6, **style)
+                lm.set_gid(f"j{j + 1}_{tag}_mrad")
             az.plot(t[zoom], 1e3 * (e[zoom] - e[k0]), lw=1.6, **style)
+        ax.axhline(FLOOR, color="0.35", ls=":", lw=1.0)
+        ax.annotate("1e-12 rad floor: |e| at or below it (machine precision)", (t[0], FLOOR),
+                    xytext=(2, 4), textcoords="offset points", fontsize=7.5, color="0.3")
+        if am is not None:
+            for pred, style, what in ((sag_pred, NO_GC, "−K_p⁻¹ g(q)"),
+                                      (payload_pred, PAYLOAD, "−K_p⁻¹ J_pᵀ m g")):
+                if pred is not None:
+                    lp = am.axhline(1e3 * float(np.asarray(pred)[j]), color=style["color"], ls="--",
+                                    lw=1.2, label=f"predicted {what}")
+                    lp.set_gid(f"j{j + 1}_{'nogc' if style is NO_GC else 'payload'}_pred")
+            am.axhline(0.0, color="0.3", lw=0.6)
+            am.set_ylabel(f"joint {j + 1}  q − q_home (mrad)")
+            am.grid(alpha=0.3)
         for a in (ax, az):
             a.axvspan(t0, t1, color="0.5", alpha=0.18, lw=0, label=f"push [{t0:g}, {t1:g}) s")
             a.grid(alpha=0.3, which="both")
@@ -72,11 +109,18 @@ def plot_tracking_error(
         ax.set_ylim(FLOOR / 3, 1.0)
         ax.set_ylabel(f"joint {j + 1}  |q − q_home| (rad)")
         az.set_ylabel(f"joint {j + 1}  change from pre-push (mrad)")
-    return _finish(fig, axes, ("whole run, log scale", "zoom on the push"), title, path)
+    if middle:
+        axes[0, 1].legend(loc="best", fontsize=7.5)
+    cols = ("whole run, log scale",) + (("sag, mrad (dashed: prediction)",) if middle else ()) + (
+        "zoom on the push",)
+    return _finish(fig, axes, cols, title, path, legend_loc="center left")
 
 
 CT = dict(color="C2", label="computed torque")
 PDG = dict(color="C0", label="PD + gravity comp")
+
+
+ND = dict(color="C3", label="computed torque without D q̇", ls="--")
 
 
 def plot_computed_torque(
@@ -84,6 +128,11 @@ def plot_computed_torque(
     err_ct: np.ndarray,
     err_pdg: np.ndarray,
     *,
+    err_nd: np.ndarray | None = None,
+    q_des: np.ndarray | None = None,
+    tau: np.ndarray | None = None,
+    torque_limit: np.ndarray | None = None,
+    torque_joints: tuple[int, ...] = (4, 5, 6),
     joints: tuple[int, ...] = (1, 3),
     settle_time: float = 2.0,
     title: str = "",
@@ -91,18 +140,44 @@ def plot_computed_torque(
 ) -> matplotlib.figure.Figure:
     """The side-quest figure: tracking error of joints 2 and 4, computed torque vs PD + G.
 
-    Left column: the signed error q − q_des (rad) on a linear axis — PD + gravity comp lags
-    the sine by a steady oscillation; computed torque only has the start transient.
-    Right column: |q − q_des| on a log axis, where the two steady states (about two decades
-    apart) can both be read; the dotted line marks ``settle_time``, where the RMS window starts.
-    Series gids: ``j2_ct``, ``j2_pdg``, ``j4_ct``, ``j4_pdg`` (the linear, untransformed lines).
+    With ``q_des`` ((n, 7) rad) and ``tau`` ((n, 7) N·m, commanded) a top row shows the target
+    itself and the commanded torque of ``torque_joints`` with the ±``torque_limit`` lines.
+    Then one row per joint — left: the signed error q − q_des (rad) on a linear axis (PD +
+    gravity comp lags the sine by a steady oscillation; computed torque only has the start
+    transient; ``err_nd``, the run without the damping term, dashed); right: |q − q_des| on
+    a log axis, where the steady states can all be read; the dotted line marks
+    ``settle_time``, where the RMS window starts.
+    Series gids: ``j2_ct``, ``j2_pdg``, ``j4_ct``, ``j4_pdg`` (the linear, untransformed lines);
+    the extra lines carry ``j2_nd``, ``qdes_j2``, ``tau_j6`` … (never the graded four).
     """
     t = np.asarray(t)
-    fig, axes = plt.subplots(len(joints), 2, figsize=(11, 3.2 * len(joints)), sharex=True,
-                             squeeze=False)
-    for row, j in enumerate(joints):
-        ax, al = axes[row]
-        for err, style, tag in ((err_pdg, PDG, "pdg"), (err_ct, CT, "ct")):
+    top = q_des is not None and tau is not None
+    nrow = len(joints) + (1 if top else 0)
+    fig, axes = plt.subplots(nrow, 2, figsize=(11, 3.0 * nrow), sharex=True, squeeze=False)
+    if top:
+        aq, at = axes[0]
+        for j, c in zip(joints, ("C4", "C5")):
+            lq, = aq.plot(t, np.asarray(q_des)[:, j], color=c, lw=1.4, label=f"joint {j + 1} q_des")
+            lq.set_gid(f"qdes_j{j + 1}")
+        aq.set_ylabel("q_des (rad)")
+        for j, c in zip(torque_joints, ("C6", "C7", "C8", "C9")):
+            lt, = at.plot(t, np.asarray(tau)[:, j], color=c, lw=1.2, label=f"joint {j + 1}")
+            lt.set_gid(f"tau_j{j + 1}")
+        if torque_limit is not None:
+            lim = float(np.asarray(torque_limit)[torque_joints[0]])
+            for sgn in (1, -1):
+                at.axhline(sgn * lim, color="C3", ls="--", lw=1.2,
+                           label=f"±{lim:g} N·m limit" if sgn > 0 else None)
+        at.set_ylabel("commanded τ (N·m)")
+        at.legend(loc="upper right", fontsize=8)
+        for a in (aq, at):
+            a.grid(alpha=0.3)
+    rows = axes[1:] if top else axes
+    for (ax, al), j in zip(rows, joints):
+        series = [(err_pdg, PDG, "pdg"), (err_ct, CT, "ct")]
+        if err_nd is not None:
+            series.append((err_nd, ND, "nd"))
+        for err, style, tag in series:
             e = np.asarray(err)[:, j]
             line, = ax.plot(t, e, lw=1.4, **style)
             line.set_gid(f"j{j + 1}_{tag}")
@@ -115,5 +190,9 @@ def plot_computed_torque(
         al.set_ylim(1e-7, 0.2)
         ax.set_ylabel(f"joint {j + 1}  q − q_des (rad)")
         al.set_ylabel(f"joint {j + 1}  |q − q_des| (rad)")
+    if top:
+        rows[0][0].set_title("signed error, linear", fontsize=10)
+        rows[0][1].set_title(f"|error|, log scale (dotted: t = {settle_time:g} s)", fontsize=10)
+        return _finish(fig, axes, ("the target q_des(t)", "commanded torque, wrist joints"), title, path)
     return _finish(fig, axes, ("signed error, linear",
                                f"|error|, log scale (dotted: t = {settle_time:g} s)"), title, path)

@@ -1,19 +1,20 @@
 """Instant feedback inside a notebook: ``check("rne_bias", bias_forces)``.
 
-Runs the grader's own check (``grader.checks``) at the student's function: the default
-case and a few seeded others, each compared with the reference physics. While grading
-(``DAY4_GRADING=1`` in the kernel) self-checks are skipped: the grader recomputes
-everything itself at hidden inputs.
+Runs the grader's own runtime check (``day4.exercises``: the same ``call`` and ``compare``
+the grader uses) at the student's function on the public cases — the default case and a
+few seeded others — with the reference results and the likely mistakes' arrays
+precomputed in ``day4/public/`` (``python -m grader.public``). Nothing here needs the
+``grader`` package. While grading (``DAY4_GRADING=1`` in the kernel) self-checks are
+skipped: the grader recomputes everything itself at hidden inputs.
 """
 from __future__ import annotations
 
 import os
 from typing import Callable
 
-import numpy as np
-
-from grader.checks import registry
-from grader.checks.base import FunctionCheck, ResultError, Verdict
+from . import exercises
+from .exercises import public
+from .exercises.base import ResultError, RuntimeCheck, Verdict
 
 GRADING_ENV = "DAY4_GRADING"
 
@@ -26,21 +27,33 @@ def not_implemented_message(name: str) -> str:
     return f"⏳ {name} is not implemented yet — fill it in where it says TODO, then re-run this cell."
 
 
-def run(check: FunctionCheck, fn: Callable, seed: int = 0) -> list[Verdict]:
-    """Evaluate ``check`` at ``fn`` on the self-check cases (seeded, not hidden)."""
+def _check_id(check) -> str:
+    return check if isinstance(check, str) else check.id
+
+
+def run(check, fn: Callable) -> list[Verdict]:
+    """Evaluate ``check`` (an id, or anything with ``.id``) at ``fn`` on its public cases."""
+    rt: RuntimeCheck = exercises.find(_check_id(check))
+    try:
+        stored = public.cases(rt.id)
+    except (public.MissingData, KeyError) as exc:  # a broken install: say so in one line
+        return [Verdict(False, f"⚠ cannot self-check {rt.id}: {exc}")]
     verdicts = []
-    for case in check.cases(np.random.default_rng(seed), False):
+    for pc in stored:
         try:
-            got = check.call(fn, case)
+            got = rt.call(fn, pc.case)
         except NotImplementedError:
-            return [Verdict(False, not_implemented_message(f"`{check.function}`"))]
+            return [Verdict(False, not_implemented_message(f"`{rt.function}`"))]
         except ResultError as exc:
-            verdicts.append(Verdict(False, f"{check.function} returned the wrong kind of value: {exc}"))
+            verdicts.append(Verdict(False, f"{rt.function} returned the wrong kind of value: {exc}"))
             continue
         except Exception as exc:  # the student's bug, reported, never re-raised
-            verdicts.append(Verdict(False, f"{check.function} raised {type(exc).__name__}: {exc}"))
+            verdicts.append(Verdict(False, f"{rt.function} raised {type(exc).__name__}: {exc}"))
             continue
-        verdicts.append(check.compare(case, check.expect(case), got))
+        if len(got) != len(pc.expected):
+            verdicts.append(Verdict(False, f"expected {len(pc.expected)} outputs, got {len(got)}"))
+            continue
+        verdicts.append(rt.compare(pc.case, pc.expected, got, pc.alt))
     return verdicts
 
 
@@ -72,9 +85,7 @@ def check(check_id: str, fn: Callable) -> CheckOutcome:
 
 
 def _check(check_id: str, fn: Callable) -> bool:
-    chk = registry.find(check_id)
-    if not isinstance(chk, FunctionCheck):
-        raise KeyError(f"{check_id!r} is not a function check")
+    chk = exercises.find(check_id)  # KeyError: not a function check
     if grading():
         print(f"· {check_id}: self-check skipped while grading")
         return False
@@ -110,10 +121,23 @@ def _short_name_error(shell, etype, value, tb, tb_offset=None):
     return [msg]
 
 
+_pending = {"seen": False}   # a NotImplementedError happened in this kernel
+
+
 def _short(shell, etype, value, tb, tb_offset=None):
     if issubclass(etype, NotImplementedError):
+        _pending["seen"] = True
         return _short_not_implemented(shell, etype, value, tb, tb_offset)
     return _short_name_error(shell, etype, value, tb, tb_offset)
+
+
+def _continue_after_pending(result) -> None:
+    """post_run_cell: a cell stopped only by an unfinished exercise (its NotImplementedError,
+    or a NameError after one) counts as run, so Run All / ``jupyter nbconvert --execute``
+    go on to the next self-check instead of stopping there. Other errors stay errors."""
+    err = getattr(result, "error_in_exec", None)
+    if isinstance(err, NotImplementedError) or (isinstance(err, NameError) and _pending["seen"]):
+        result.error_in_exec = None
 
 
 def install_not_implemented_hook() -> None:
@@ -126,6 +150,8 @@ def install_not_implemented_hook() -> None:
     ip = get_ipython()
     if ip is not None and not grading():  # the grader wants the real errors, per cell
         ip.set_custom_exc((NotImplementedError, NameError), _short)
+        if _continue_after_pending not in ip.events.callbacks.get("post_run_cell", []):
+            ip.events.register("post_run_cell", _continue_after_pending)
 
 
 install_not_implemented_hook()

@@ -67,3 +67,56 @@ def test_script_is_generated_from_the_notebook():
     text = (ROOT / "src" / "day4_grav_comp.py").read_text()
     assert "GENERATED FILE" in text.splitlines()[1]
     assert "def run_controller(" in text and "check(" not in text  # self-checks are notebook-only
+
+
+def R_model():
+    from day4 import model
+
+    return model.load_model()
+
+
+HEADLINE = re.compile(r"^PD alone sags ([0-9.e+-]+) rad \(mean \|e\| of joints 2 and 4.*joint 4 ([0-9.e+-]+) rad, "
+                      r"predicted ([0-9.e+-]+)\)")
+
+
+def test_the_results_lead_with_the_sag_not_the_transient_ratio(run):
+    """The first result line is the meaningful number (the sag, with its hand prediction);
+    the seed's 'Mean tracking error reduced …' line, whose 1.44e5× is a decaying push tail,
+    comes after it."""
+    proc, _ = run
+    out = proc.stdout.splitlines()
+    k = next(i for i, ln in enumerate(out) if ln.startswith("PD alone sags"))
+    assert not any(LINE.match(ln) for ln in out[:k]), "the seed's ratio line comes before the sag"
+    first = out[k]
+    mt = HEADLINE.match(first)
+    assert mt, first
+    ref = R.compare()
+    assert float(mt.group(1)) == pytest.approx(ref.mean_no_gc, rel=5e-3)
+    lab = manifest.lab()
+    sag4 = abs(R.run_controller(False)[1][-1, 3])                      # joint 4 at the end
+    g4 = R.gravity(R_model(), np.r_[lab.q_home, 0.0, 0.0])[3]
+    assert float(mt.group(2)) == pytest.approx(sag4, rel=5e-3)
+    assert float(mt.group(3)) == pytest.approx(g4 / lab.kp[3], rel=5e-3)  # K_p⁻¹ g, joint 4
+    assert LINE.match(out[k + 1]), out[k + 1]
+
+
+def test_the_figure_title_leads_with_the_sag_and_the_payload_ratio():
+    text = (ROOT / "src" / "day4_grav_comp.py").read_text()
+    title = text[text.index("title = ("): text.index("fig_path = ")]
+    assert title.split('f"', 1)[1].startswith("PD alone sags {1e3 * a"), title
+    assert "payload_improvement" in title and "{improvement" not in title, title
+
+
+def test_payload_residual_matches_the_hand_prediction(run):
+    proc, _ = run
+    mt = re.search(r"residual with gravity comp: predicted ([0-9.e+-]+) rad, measured ([0-9.e+-]+) rad",
+                   proc.stdout)
+    assert mt, proc.stdout[-2000:]
+    pred, meas = float(mt.group(1)), float(mt.group(2))
+    assert meas == pytest.approx(R.compare(payload_mass=manifest.lab().payload_mass).mean_gc, rel=5e-3)
+    assert pred == pytest.approx(meas, rel=0.02)       # K_p⁻¹ J_pᵀ m g: 0.00574 vs 0.00572
+
+
+def test_no_lock_file_is_left_next_to_the_metrics(run):
+    _, out = run
+    assert sorted(p.name for p in (out / "metrics").iterdir()) == ["metrics.csv"]

@@ -88,3 +88,199 @@ def test_no_reference_import_and_no_magics(name):
 def test_balanced_solution_markers(name):
     for c in _code(_nb(name)):
         assert c.source.count("### BEGIN SOLUTION") == c.source.count("### END SOLUTION")
+
+
+# --- conventions added with the teaching pass (renders, markdown solutions, figures) ---------
+
+@pytest.mark.parametrize("name", NAMES)
+def test_render_cells_are_never_compared_or_exported(name):
+    """A render is for the eye: nbval ignores its output and the lab script leaves it out."""
+    for c in _code(_nb(name)):
+        if re.search(r"\brender\.(render|still|side_by_side|gif)\(", c.source):
+            tags = c.metadata.get("tags", [])
+            assert "nbval-ignore-output" in tags, f"{name}: render cell not nbval-ignore-output"
+            assert "no-script" in tags, f"{name}: render cell would run in the lab script"
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_markdown_solution_regions_are_balanced_and_released_without_them(name):
+    from grader.release import MD_BEGIN, MD_END, student_notebook
+
+    nb = _nb(name)
+    for c in nb.cells:
+        if c.cell_type == "markdown":
+            assert c.source.count(MD_BEGIN) == c.source.count(MD_END), name
+    released = student_notebook(nb, name)
+    for c in released.cells:
+        assert MD_BEGIN not in c.source and MD_END not in c.source
+
+
+def test_the_release_keeps_the_hint_and_drops_the_recipe():
+    """01's armature recipe and 04's loop recipe are solution-only; the hints stay."""
+    from grader.release import student_notebook
+
+    for name, recipe, hint in (("01_mj_rne", "m.dof_armature * qacc` (armature ⊙ q̈) to",
+                                "its torque on joint i involves"),
+                               ("04_computed_torque", "The solution's loop, step k",
+                                "Hint: the loop has the lab's shape")):
+        nb = _nb(name)
+        md_sol = "\n".join(c.source for c in nb.cells if c.cell_type == "markdown")
+        md_rel = "\n".join(c.source for c in student_notebook(nb, name).cells if c.cell_type == "markdown")
+        assert recipe in md_sol and hint in md_sol, name
+        assert recipe not in md_rel and hint in md_rel, name
+
+
+def _tracking_record(**extras):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from day4 import kernel_boot, plots
+
+    rng = np.random.default_rng(0)
+    t = np.arange(2500) * 0.002
+    e_no, e_gc = rng.normal(0, 0.1, (2500, 7)), rng.normal(0, 1e-3, (2500, 7))
+    e_gc[:900] = 0.0                                   # below the floor: drawn at 1e-12
+    fig = plots.plot_tracking_error(t, e_no, e_gc, **extras)
+    rec = kernel_boot.figure_record(fig, None)
+    plt.close(fig)
+    return t, e_no, e_gc, rec
+
+
+@pytest.mark.parametrize("extras", [{}, "all"])
+def test_lab_figure_keeps_the_four_graded_series_with_extra_lines(extras):
+    """The grader reads j2_nogc, j2_gc, j4_nogc, j4_gc by gid (first line with that gid):
+    the payload run, the predictions and the floor line must not shadow or alter them."""
+    import numpy as np
+
+    from day4 import plots
+
+    if extras == "all":
+        extras = dict(err_payload=np.full((2500, 7), 0.005), sag_pred=np.full(7, -0.1),
+                      payload_pred=np.full(7, -0.005))
+    t, e_no, e_gc, rec = _tracking_record(**extras)
+    lines = [(ax["yscale"], ln) for ax in rec["axes"] for ln in ax["lines"]]
+    gids = [ln["gid"] for _, ln in lines if isinstance(ln["gid"], str)]
+    for j in (1, 3):
+        for tag, e in (("nogc", e_no), ("gc", e_gc)):
+            gid = f"j{j + 1}_{tag}"
+            assert gids.count(gid) == 1, (gid, gids)
+            scale, ln = next((s, ln) for s, ln in lines if ln["gid"] == gid)
+            assert scale == "log"
+            assert np.allclose(ln["x"], t)
+            assert np.allclose(ln["y"], np.maximum(np.abs(e[:, j]), plots.FLOOR), rtol=0, atol=1e-15)
+    if extras:
+        assert {"j2_payload_mrad", "j4_nogc_pred", "j2_payload_pred"} <= set(gids)
+
+
+def test_computed_torque_figure_keeps_its_graded_series_with_extra_panels():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from day4 import kernel_boot, plots
+
+    rng = np.random.default_rng(1)
+    t = np.arange(2500) * 0.002
+    e_ct, e_pdg, e_nd = (rng.normal(0, s, (2500, 7)) for s in (1e-4, 1e-2, 5e-3))
+    fig = plots.plot_computed_torque(t, e_ct, e_pdg, err_nd=e_nd, q_des=rng.normal(size=(2500, 7)),
+                                     tau=rng.normal(size=(2500, 7)), torque_limit=np.full(7, 12.0))
+    rec = kernel_boot.figure_record(fig, None)
+    plt.close(fig)
+    lines = [ln for ax in rec["axes"] for ln in ax["lines"]]
+    gids = [ln["gid"] for ln in lines if isinstance(ln["gid"], str)]
+    for j in (1, 3):
+        for tag, e in (("ct", e_ct), ("pdg", e_pdg)):
+            gid = f"j{j + 1}_{tag}"
+            assert gids.count(gid) == 1, (gid, gids)
+            ln = next(ln for ln in lines if ln["gid"] == gid)
+            assert np.allclose(ln["y"], e[:, j], rtol=0, atol=0)
+    assert {"j2_nd", "qdes_j2", "tau_j6"} <= set(gids)
+
+
+_RENDER_PROBE = """
+from day4 import render, model
+m = model.load_model()
+img = render.still(m, [0, -0.785, 0, -2.356, 0, 1.571, 0.785], width=64, height=48)
+print("shape", None if img is None else img.shape)
+print("side", render.side_by_side([img, img]) is None)
+data = render.gif([img, img], None)
+print("gif", None if data is None else data[:6])
+"""
+
+
+def _probe_render(env_extra: dict) -> list[str]:
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "DAY4_GRADING")}
+    env.update(env_extra)
+    env["MPLBACKEND"] = "Agg"
+    proc = subprocess.run([sys.executable, "-c", _RENDER_PROBE], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc.stdout.splitlines()
+
+
+def test_render_degrades_to_one_line_without_a_gl_backend():
+    out = _probe_render({"MUJOCO_GL": "glfw"})          # no display: glfw cannot make a context
+    notes = [ln for ln in out if ln.startswith("(rendering")]
+    assert len(notes) == 1 and "unavailable" in notes[0], out
+    assert "shape None" in out and "side True" in out and "gif None" in out
+
+
+def test_render_is_skipped_while_grading():
+    out = _probe_render({"DAY4_GRADING": "1"})
+    assert out[0] == "(rendering skipped while grading)" and "shape None" in out, out
+
+
+def test_render_headless_with_egl_when_available():
+    out = _probe_render({})                              # render.py chooses egl itself
+    if any(ln.startswith("(rendering unavailable") for ln in out):
+        pytest.skip("no EGL on this machine: " + out[0])
+    assert "shape (48, 64, 3)" in out and "gif b'GIF89a'" in out, out
+
+
+@pytest.mark.slow
+def test_an_unfinished_release_notebook_runs_to_the_end_headless(tmp_path):
+    """`jupyter nbconvert --execute` on a fresh student notebook stops nowhere: every cell that
+    needs an unfinished exercise prints the one-line ⏳ message, the next self-check still runs."""
+    import os
+
+    from nbclient import NotebookClient
+
+    nb = nbformat.read(ROOT / "notebooks" / "01_mj_rne.ipynb", as_version=4)
+    env_backup = dict(os.environ)
+    os.environ.update({"DAY4_OUTPUT_DIR": str(tmp_path), "MPLBACKEND": "Agg",
+                       "PYTHONPATH": str(ROOT)})
+    try:
+        NotebookClient(nb, timeout=300, kernel_name="python3",
+                       resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
+    finally:
+        os.environ.clear()
+        os.environ.update(env_backup)
+    texts = ["".join(o.get("text", "") for o in c.get("outputs", [])) for c in nb.cells
+             if c.cell_type == "code"]
+    assert not any(o.get("output_type") == "error" for c in nb.cells if c.cell_type == "code"
+                   for o in c.get("outputs", []))
+    pending = [t for t in texts if "⏳" in t]
+    assert len(pending) >= 3, texts                      # the three self-checks at least
+    assert "not implemented yet" in texts[-1] or "⏳" in texts[-1]   # it reached the last cell
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_predict_then_run(name):
+    """Each notebook asks for hand estimates ("> **Predict.**"), and the very next cell is the
+    code that measures it (so the answer is never in the prose)."""
+    cells = _nb(name).cells
+    idx = [i for i, c in enumerate(cells) if c.cell_type == "markdown" and "**Predict.**" in c.source]
+    assert len(idx) >= 2, f"{name}: {len(idx)} Predict prompts"
+    for i in idx:
+        assert i + 1 < len(cells) and cells[i + 1].cell_type == "code", f"{name}: cell {i}"
+        assert "nbval-check-output" in cells[i + 1].metadata.get("tags", []), \
+            f"{name}: the measurement after the Predict prompt in cell {i} is not nbval-checked"
