@@ -255,9 +255,12 @@ def test_ct_torque_via_mj_rne_columns_is_named_armature(sol):
 
 def make_run_tracking(sol, *, sample_now=False, swap=False, ignore_damping_flag=False,
                       ignore_start=False, stale=False, ignore_scale=False, mass_only=False,
-                      ignore_payload=False, ignore_clip=False, log_clipped=False):
-    """The notebook's run_tracking with one mistake switched on."""
+                      ignore_payload=False, ignore_clip=False, log_clipped=False,
+                      ct_fn=None, des_fn=None, scale_plant=False, payload_known=False):
+    """The notebook's run_tracking with one mistake switched on (``ct_fn``/``des_fn``: a
+    wrong computed_torque / desired_trajectory under a right run_tracking)."""
     des, ct, pdg = sol["desired_trajectory"], sol["computed_torque"], sol["pd_gravity_torque"]
+    des, ct = des_fn or des, ct_fn or ct
     lab, cfg = manifest.lab(), manifest.computed_torque()
 
     def run(controller="ct", *, kp=lab.kp, kd=lab.kd, duration=5.0, payload_mass=0.0,
@@ -265,9 +268,12 @@ def make_run_tracking(sol, *, sample_now=False, swap=False, ignore_damping_flag=
         if swap:
             controller = {"ct": "pdg", "pdg": "ct"}[controller]
         plant = model.load_model(payload_mass=0.0 if ignore_payload else payload_mass)
+        if scale_plant:
+            plant.body_mass[:] *= mass_scale
+            plant.body_inertia[:] *= mass_scale
         d = mujoco.MjData(plant)
-        ctrl = model.load_model()
-        s = 1.0 if ignore_scale else mass_scale
+        ctrl = model.load_model(payload_mass=payload_mass if payload_known else 0.0)
+        s = 1.0 if (ignore_scale or scale_plant) else mass_scale
         ctrl.body_mass[:] *= s
         if not mass_only:
             ctrl.body_inertia[:] *= s
@@ -349,3 +355,83 @@ def test_missing_steps_are_reported(sol):
         t, e, tau = run(*a, **kw)
         return t[:-1], e[:-1], tau[:-1]
     fails_with("track", short, "expected shape")
+
+
+# --- downstream checks name the upstream culprit; conventions are named as such ------
+
+def _des_no_chain(t, q_home, amplitude=0.3, frequency=0.5):
+    w = 2 * np.pi * frequency
+    s = np.sin(w * t) * np.ones(7)
+    return q_home + amplitude * s, amplitude * np.cos(w * t) * np.ones(7), -amplitude * w * w * s
+
+
+def _des_omega_f(t, q_home, amplitude=0.3, frequency=0.5):
+    w = frequency
+    s = np.sin(w * t) * np.ones(7)
+    return q_home + amplitude * s, amplitude * w * np.cos(w * t) * np.ones(7), -amplitude * w * w * s
+
+
+UPSTREAM = [
+    (dict(ct_fn=lambda *a: _ct(*a, damping=0.0)), "track", 0, "fix computed_torque first"),
+    (dict(ct_fn=lambda *a: _ct(*a, armature=False)), "track", 0, "fix computed_torque first"),
+    (dict(ct_fn=lambda *a: _ct(*a, gravity_only=True)), "track", 0, "fix computed_torque first"),
+    (dict(ct_fn=lambda *a: _ct(*a, weighted=True)), "track", 0, "fix computed_torque first"),
+    (dict(des_fn=_des_no_chain), "track", 1, "fix desired_trajectory first"),
+    (dict(des_fn=_des_omega_f), "track", 0, "fix desired_trajectory first"),
+]
+
+
+@pytest.mark.parametrize("mutant,check_id,case,words", UPSTREAM,
+                         ids=["ct_no_damping", "ct_no_armature", "ct_gravity_only",
+                              "ct_weighted", "des_no_chain_rule", "des_omega_is_f"])
+def test_downstream_check_names_the_dependency(sol, mutant, check_id, case, words):
+    v = fails_with(check_id, make_run_tracking(sol, **mutant), words, case=case)
+    # run_tracking itself is right: the message must not blame one of its flags
+    assert "is ignored" not in v.message, v.message
+
+
+def test_missing_damping_in_computed_torque_is_not_blamed_on_damping_comp(sol):
+    """The teaching issue's example: today's message said "damping_comp is ignored"."""
+    run = make_run_tracking(sol, ct_fn=lambda *a: _ct(*a, damping=0.0))
+    v = fails_with("track", run, "the damping term m.dof_damping ⊙ q̇ is missing")
+    assert "damping_comp is ignored" not in v.message
+    assert v.message.index("computed_torque") < v.message.index("run_tracking"), v.message
+
+
+@pytest.mark.parametrize("mutant,check_id,case,words", [
+    (dict(sample_now=True), "track", 0, "Only a convention is off: err is measured against q_des(t_k)"),
+    (dict(mass_only=True), "track_model_error", 1, "Only a convention is off: only body_mass is scaled"),
+    (dict(scale_plant=True), "track_model_error", 1, "mass_scale was applied to the plant"),
+    (dict(payload_known=True), "track_model_error", 0, "the controller's model carries the payload"),
+], ids=["err_at_tk", "inertia_not_scaled", "mass_scale_on_plant", "payload_in_controller"])
+def test_run_tracking_bookkeeping_hint(sol, mutant, check_id, case, words):
+    fails_with(check_id, make_run_tracking(sol, **mutant), words, case=case)
+
+
+def test_time_at_end_of_step_is_named_a_convention(sol):
+    run = sol["run_tracking"]
+
+    def shifted(*a, **kw):
+        t, e, tau = run(*a, **kw)
+        return t + 0.002, e, tau
+    fails_with("track", shifted, "Only a convention is off: your t is the end of each step")
+
+
+def test_selfcheck_gives_the_same_upstream_hint_from_public_data(sol, capsys):
+    """The notebook's self-check (stored arrays, no grader) names the same culprit."""
+    from day4 import selfcheck
+
+    run = make_run_tracking(sol, ct_fn=lambda *a: _ct(*a, damping=0.0))
+    vs = selfcheck.run("track", run)
+    assert not vs[0].passed and "fix computed_torque first" in vs[0].message, vs[0].message
+
+
+def test_track_variant_without_a_change_is_the_reference():
+    """The mistaken runs differ from the reference by their mistake alone."""
+    for cid, i in (("track", 0), ("track", 1), ("track_model_error", 0), ("track_model_error", 1),
+                   ("track_options", 2)):
+        case = A.ASSIGNMENT.check(cid).cases(np.random.default_rng(0), False)[i]
+        ref = A._track_expect(case)
+        var = A._track_variant(case)
+        for a, b in zip(ref, var):
+            assert np.array_equal(a, b), (cid, i)

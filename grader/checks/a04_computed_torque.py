@@ -245,12 +245,21 @@ def _ct_law(mistake: str | None = None):
     """The computed-torque law, or one of computed_torque's known mistakes (arm, N·m)."""
     from .. import reference as R
 
+    scratch: dict = {}
+
     def law(cm, cd, qdes, qddes, qdddes, kp, kd, damping_comp):
         tau = R.computed_torque(cm, cd, qdes, qddes, qdddes, kp, kd, damping_comp)
         if mistake == "no_armature":
             tau = tau - cm.dof_armature[:ARM] * qdddes
-        elif mistake == "gravity_only":
-            tau = tau - cd.qfrc_bias[:ARM] + R.gravity(cm, cd.qpos)[:ARM]
+        elif mistake == "gravity_only":  # g(q): mj_rne at q̇ = 0 on a scratch MjData
+            g = scratch.setdefault("d", mujoco.MjData(cm))
+            out = scratch.setdefault("g", np.zeros(cm.nv))
+            g.qpos[:], g.qvel[:] = cd.qpos, 0.0
+            mujoco.mj_kinematics(cm, g)
+            mujoco.mj_comPos(cm, g)
+            mujoco.mj_comVel(cm, g)
+            mujoco.mj_rne(cm, g, 0, out)
+            tau = tau - cd.qfrc_bias[:ARM] + out[:ARM]
         elif mistake == "M_weighted":
             M = np.zeros((cm.nv, cm.nv))
             mujoco.mj_fullM(cm, cd, M)

@@ -1,0 +1,177 @@
+"""03 — the gravity-compensation lab: call and compare (runtime half).
+
+Gravity compensation has two accepted readings: the notebook's τ = C(q, q̇)q̇ + g(q) (the
+whole bias, ``qfrc_bias``) and the textbook's τ = g(q) (Modern Robotics §11.4: the bias at
+q̇ = 0). ``gc_torque``, ``run_gc`` and ``run_payload`` pass when the result matches either
+reference — ``expected`` (the full bias) or ``alt["gravity_only"]`` — and say which one.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .. import harness, manifest
+from .base import (
+    THIN,
+    Case,
+    RuntimeCheck,
+    Verdict,
+    as_result,
+    check_times,
+    close,
+    compare_arrays,
+    lookup,
+    tolerances,
+    traj_tolerance,
+)
+
+ARM = 7
+FULL = "matches the full bias C(q, q̇)q̇ + g(q)"
+TEXTBOOK = "matches g(q) alone (textbook gravity compensation)"
+
+
+# --- gravity_comp_torque -----------------------------------------------------
+
+def _gc_call(fn, case: Case):
+    m = harness.fresh_model()
+    d = harness.forwarded_data(m, case["q"], case["qd"])
+    return as_result(fn(m, d))
+
+
+def _either(v: Verdict, got: np.ndarray, full: np.ndarray, g_only: np.ndarray | None,
+            tol_full: float, tol_g: float, what: str, unit: str) -> Verdict:
+    """Pass when ``got`` matches either reference; say which one it is closer to."""
+    ok_g = (g_only is not None and got.shape == g_only.shape and bool(np.all(np.isfinite(got)))
+            and float(np.max(np.abs(got - g_only))) <= tol_g)
+    if not (v.passed or ok_g):
+        return v
+    d_full = float(np.max(np.abs(got - full))) if got.size else 0.0
+    d_g = float(np.max(np.abs(got - g_only))) if ok_g and got.size else np.inf
+    if v.passed and d_full <= d_g:
+        both = " (g(q) alone agrees within tolerance here)" if ok_g else ""
+        return Verdict(True, f"{what} {FULL} (max |Δ| {d_full:.1e} {unit}){both}")
+    return Verdict(True, f"{what} {TEXTBOOK} (max |Δ| {d_g:.1e} {unit}); the notebook's version also "
+                         f"cancels C(q, q̇)q̇ — both are accepted")
+
+
+def _gc_compare(case: Case, exp, got, alt) -> Verdict:
+    rtol, atol = tolerances()
+    full, g = exp[0], got[0]
+    v = compare_arrays(case, full, g, what="gravity-comp torque", unit="N·m", rtol=rtol,
+                       atol=atol, alt=alt)
+    g_only = lookup(alt, "gravity_only")
+    ok_g = g_only is not None and close(g_only, g, rtol, atol)
+    tol = lambda ref: float(np.max(atol + rtol * np.abs(ref))) if ref.size else atol  # noqa: E731
+    if v.passed or ok_g:
+        return _either(Verdict(v.passed, v.message), g, full, g_only if ok_g else None,
+                       tol(full), tol(g_only) if ok_g else 0.0, "gravity-comp torque", "N·m")
+    return v
+
+
+# --- pd_torque --------------------------------------------------------------
+
+_PD = ("q", "qd", "q_des", "kp", "kd")
+
+
+def _pd_call(fn, case: Case):
+    a = {k: np.array(case[k]) for k in _PD}
+    return as_result(fn(a["q"], a["qd"], a["q_des"], a["kp"], a["kd"]))
+
+
+def _pd_compare(case: Case, exp, got, alt) -> Verdict:
+    rtol, atol = tolerances()
+    return compare_arrays(
+        case, exp[0], got[0], what="PD torque", unit="N·m", rtol=rtol, atol=atol, alt=alt,
+        diagnoses=(
+            ("the damping term has the wrong sign: it must oppose q̇ (− Kd q̇)", "damping_sign"),
+            ("the error is q − q_des; use q_des − q so the torque pulls toward the target",
+             "error_sign"),
+        ),
+    )
+
+
+# --- run_controller ---------------------------------------------------------
+
+def _run_call(fn, case: Case):
+    kw = dict(q_home=np.array(case["q_home"]), kp=np.array(case["kp"]), kd=np.array(case["kd"]),
+              payload_mass=case["payload_mass"], duration=case["duration"])
+    return as_result(fn(case["use_grav_comp"], case["push_force"], **kw), 2)
+
+
+def _run_compare(case: Case, exp, got, alt) -> Verdict:
+    t_ref, e_ref = exp
+    t, e = got
+    bad_t = check_times(t, t_ref, manifest.lab().timestep)
+    if bad_t is not None:
+        return bad_t
+    atol = traj_tolerance(e_ref)
+    gc = "with" if case["use_grav_comp"] else "without"
+    what = f"error trajectory {gc} gravity comp"
+    v = compare_arrays(
+        case, e_ref, e, what=what, unit="rad", rtol=0.0, atol=atol, alt=alt, thin=THIN,
+        diagnoses=(
+            ("the Menagerie servos are still on — disable them (mjDSBL_ACTUATION): with "
+             "ctrl = 0 they pull the arm to q = 0 and fight your controller", "servos_on"),
+            ("qfrc_bias is one step stale — it was read after mj_step; use mj_step1 → set "
+             "torques → mj_step2 so the bias describes the current state", "stale_bias"),
+            ("use_grav_comp is ignored: gravity comp is on in the run without it, or off in "
+             "the run with it", "flag_ignored"),
+            ("the gravity term has the wrong sign: add + qfrc_bias, it cancels the bias force",
+             "sign_flipped"),
+        ),
+    )
+    if not case["use_grav_comp"]:
+        return v
+    if v.passed:  # (g(q) alone is looked up only when needed: for the grader, one more run)
+        return _either(v, e, e_ref, None, atol, 0.0, what, "rad")
+    g_only = lookup(alt, "gravity_only")
+    if g_only is not None and g_only.shape != e.shape:
+        g_only = None
+    return _either(v, e, e_ref, g_only, atol, traj_tolerance(g_only) if g_only is not None else 0.0,
+                   what, "rad")
+
+
+# --- steady_state_error -----------------------------------------------------
+
+def _ss_call(fn, case: Case):
+    return as_result(fn(np.array(case["t"]), np.array(case["err"]), tuple(case["window"]),
+                        tuple(case["joints"])))
+
+
+def _ss_compare(case: Case, exp, got, alt) -> Verdict:
+    lo, hi = case["window"]
+    j = list(case["joints"])
+    return compare_arrays(
+        case, exp[0], got[0].reshape(exp[0].shape) if got[0].size == 1 else got[0],
+        what="steady-state error", unit="rad", rtol=1e-9, atol=1e-12, alt=alt,
+        diagnoses=(
+            ("the mean is over all 7 joints; the lab grades joints 2 and 4 (indices 1, 3)",
+             "all_joints"),
+            ("signed errors were averaged; take |err| first", "signed_mean"),
+            ("the result is in degrees (57.3× the radians): keep err in rad", "degrees"),
+            (f"off by one joint: you averaged columns {[i + 1 for i in j]}; `joints` are "
+             f"already 0-based indices (err[:, joints])", "joints_plus_one"),
+            (f"off by one joint: you averaged columns {[i - 1 for i in j]}; `joints` are "
+             f"already 0-based indices (err[:, joints])", "joints_minus_one"),
+            (f"the window includes t = {lo:g} s: the samples are window[0] < t ≤ window[1] "
+             f"(t > lo, not t ≥ lo)", "window_ge_lo"),
+            (f"the window leaves out t = {hi:g} s: the samples are window[0] < t ≤ window[1] "
+             f"(t ≤ hi, not t < hi)", "window_lt_hi"),
+            ("the window is lo ≤ t < hi; the samples are window[0] < t ≤ window[1]",
+             "window_half_open"),
+        ),
+    )
+
+
+CHECKS = (
+    RuntimeCheck("gc_torque", "gravity-comp torque from the current state",
+                 "gravity_comp_torque", 1, _gc_call, _gc_compare),
+    RuntimeCheck("pd_torque", "joint-space PD torque", "pd_torque", 1, _pd_call, _pd_compare),
+    RuntimeCheck("run_nogc", "PD-only run matches the reference trajectory", "run_controller", 2,
+                 _run_call, _run_compare),
+    RuntimeCheck("run_gc", "PD + gravity comp run matches the reference trajectory",
+                 "run_controller", 2, _run_call, _run_compare),
+    RuntimeCheck("run_payload", "unmodeled payload run matches the reference",
+                 "run_controller", 2, _run_call, _run_compare),
+    RuntimeCheck("steady_error", "steady-state error over the graded window",
+                 "steady_state_error", 1, _ss_call, _ss_compare),
+)
