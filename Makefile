@@ -14,15 +14,18 @@ STAMP := $(VENV)/.day4-bootstrap
 SOLUTIONS := $(sort $(wildcard solutions/[0-9][0-9]_*.ipynb))
 
 .DEFAULT_GOAL := help
-.PHONY: help venv lab test notebook release execute bench lock clean distclean
+.PHONY: help venv lab test notebook release execute bench lock clean distclean student-bundle gradescope check
 
 help:
 	@echo "make lab        run src/day4_grav_comp.py, then grade solutions/03_gravity_comp_lab.ipynb"
 	@echo "make test       pytest tests/, then nbval on solutions/ (outputs go to a temp dir)"
 	@echo "make notebook   jupyter lab in notebooks/ (the student notebooks)"
+	@echo "make check      execute notebooks/ headlessly; public self-checks, the grader's table"
 	@echo "make release    regenerate notebooks/ and src/day4_grav_comp.py from solutions/"
 	@echo "make execute    re-execute solutions/*.ipynb in place, storing their outputs"
-	@echo "make bench      grading overhead benchmark"
+	@echo "make bench      grading benchmark vs issue 10's goals (BENCH_N=20 submissions; exit 1 on a miss)"
+	@echo "make student-bundle  dist/day4-student/ + .zip: what students receive (no grader, no solutions)"
+	@echo "make gradescope ASSIGNMENT=03_gravity_comp_lab  dist/gradescope-ASSIGNMENT.zip (autograder)"
 	@echo "make venv       create/update .venv from environment.toml (automatic for the above)"
 	@echo "make lock       rewrite the [lock] table of environment.toml from .venv"
 	@echo "make clean      remove caches and build debris; make distclean also removes .venv"
@@ -53,12 +56,24 @@ endif
 notebook: $(STAMP)
 	$(VENV)/bin/jupyter lab notebooks/ $(if $(filter 0,$(shell id -u)),--allow-root)  # root: containers, CI boxes
 
+check: $(STAMP)
+	$(VPY) -m day4.check notebooks/ $(CHECK_ARGS)
+
 release: $(STAMP)
 	$(VPY) -m grader.release
+	$(VPY) -m grader.public
+	$(VPY) -m grader.bundle --catalog
 
 # Kernel cwd = solutions/, PYTHONPATH = the repo, inline figures stored (see grader/release.py execute()).
 execute: $(STAMP)
 	$(VPY) -m grader.release --execute
+
+student-bundle: $(STAMP)
+	$(VPY) -m grader.bundle
+
+ASSIGNMENT ?= 03_gravity_comp_lab
+gradescope: $(STAMP)
+	$(VPY) -m grader gradescope dist/gradescope-$(ASSIGNMENT).zip --assignment $(ASSIGNMENT)
 
 bench: $(STAMP)
 	$(VPY) bench/grading_overhead.py

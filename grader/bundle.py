@@ -134,7 +134,7 @@ def student_manifest(text: str) -> str:
 def student_pyproject(manifest: dict) -> str:
     pins = manifest["packages"]
     dep = lambda sec: ",\n".join(f'    "{n}=={v}"' for n, v in pins.get(sec, {}).items())
-    return f'''# The installable course runtime `day4` of the Day 4 student bundle (no grader).
+    return f'''# The installable course runtime `day4` of the Day 4 student bundle.
 # environment.toml is the source of truth for every version below; `make notebook` and
 # `make check` install it through tools/bootstrap.py (pins + lock, then `pip install -e .`).
 

@@ -18,7 +18,7 @@ with ``$DAY4_AUTOGRADER_PYTHON``.
 
 The assignment is fixed by the zip, never by the notebook: a notebook whose ``day4.assignment``
 metadata or file name names *another* assignment is a graded failure with that reason
-(:func:`pinned`). ``results.json`` follows Gradescope's autograder specification: top-level
+(``grader.grade.Options.assignment``). ``results.json`` follows Gradescope's autograder specification: top-level
 ``score``, ``execution_time`` (s), ``output``, ``visibility``, ``stdout_visibility``,
 ``tests`` — each with ``name``, ``number``, ``score``, ``max_score``, ``status``
 (``"passed"``/``"failed"``), ``output``, ``visibility`` (``"visible"``).
@@ -29,9 +29,7 @@ import argparse
 import json
 import os
 import secrets
-import shutil
 import sys
-import tempfile
 import time
 import traceback
 import zipfile
@@ -43,7 +41,6 @@ ROOT_ENV = "DAY4_AUTOGRADER_ROOT"
 CONFIG = "day4-autograder.json"
 SECRET = "day4-secret"
 SECRET_ENV = "DAY4_SECRET_FILE"
-SALT_ENV = "DAY4_SEED_SALT"
 ZIP_DATE = (2026, 1, 1, 0, 0, 0)
 SKIP = {"__pycache__", ".ipynb_checkpoints", ".pytest_cache"}
 
@@ -89,62 +86,16 @@ exec "$PY" -m grader.gradescope run --root "$ROOT"
 # ---------------------------------------------------------------------------
 
 
-def named_assignments(path: Path) -> tuple[str | None, str | None]:
-    """(the assignment the notebook's metadata names, the one its file name names) — known ones only."""
-    from . import grade
-    from .checks import registry
-
-    known = set(registry.assignments())
-    meta = None
-    try:
-        nb, _ = grade.read_notebook(path)
-        m = nb.metadata.get("day4")
-        name = m.get("assignment") if isinstance(m, dict) else None
-        meta = name if isinstance(name, str) and name else None
-    except grade.NotebookError:
-        pass
-    stem = path.stem if path.stem in known else None
-    return meta, stem
-
-
 def pinned(path: Path, student: str, assignment: str, options=None, *, secret: bytes | None = None):
-    """Grade ``path`` as ``assignment`` and nothing else.
-
-    A notebook that names another assignment (metadata or file name) fails every check of
-    ``assignment`` with the reason; one that names none is graded as ``assignment``.
-    """
+    """Grade ``path`` as ``assignment`` and nothing else (``Options.assignment``): a notebook
+    whose metadata or file name names another assignment fails every check of ``assignment``
+    with the reason; one that names none is graded as ``assignment``."""
     from . import grade
     from .checks import registry
 
-    path = Path(path).resolve()
-    a = registry.get(assignment)   # KeyError: a usage error of the caller
-    meta, stem = named_assignments(path)
-    others = [(what, n) for what, n in (("metadata day4.assignment", meta), ("file name", stem))
-              if n is not None and n != assignment]
-    if others:
-        what, n = others[0]
-        t0 = time.perf_counter()
-        r = grade.SubmissionReport(notebook=str(path), student=student, assignment=assignment)
-        reason = (f"this notebook is {n!r} by its {what}, but it was submitted to {assignment!r}: "
-                  f"submit the {assignment} notebook here (the assignment is fixed by where you "
-                  f"submit, never by the notebook)")
-        grade._failed_all(r, a, reason)
-        r.score = 0.0
-        r.duration_s = time.perf_counter() - t0
-        return r
+    registry.get(assignment)   # KeyError: a usage error of the caller
     opts = with_options(options or grade.Options(), assignment=assignment, secret=secret)
-    if meta == assignment or stem == assignment:
-        return grade.grade_notebook(path, student, opts)
-    # names no assignment at all: grade a copy under the assignment's file name
-    tmp = Path(tempfile.mkdtemp(prefix="day4-pinned-"))
-    try:
-        copy = tmp / f"{assignment}.ipynb"
-        shutil.copyfile(path, copy)
-        r = grade.grade_notebook(copy, student, opts)
-        r.notebook = str(path)
-        return r
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    return grade.grade_notebook(Path(path), student, opts)
 
 
 def with_options(options, **extra):
@@ -156,12 +107,12 @@ def with_options(options, **extra):
 
 
 def use_secret(secret_file: Path) -> bytes:
-    """Make ``secret_file`` the hidden-case secret of this process and its workers."""
-    data = Path(secret_file).read_bytes().strip()
-    if not data:
-        raise ValueError(f"{secret_file} is empty")
+    """Make ``secret_file`` the hidden-case secret of this process and of its workers
+    (``$DAY4_SECRET_FILE``, read by :func:`grader.plan.load_secret`); returns the secret."""
+    from .plan import load_secret
+
+    data = load_secret(secret_file).value   # ValueError: unreadable or too short
     os.environ[SECRET_ENV] = str(Path(secret_file).resolve())
-    os.environ[SALT_ENV] = data.decode("utf-8", errors="replace")
     return data
 
 
@@ -182,7 +133,8 @@ def results(reports: list, *, extra_output: str = "") -> dict:
         duration += r.duration_s
         prefix = f"{Path(r.notebook).name}: " if several else ""
         out.append(f"{r.assignment} — {Path(r.notebook).name}: {r.score:g}/{r.max_score:g}"
-                   + ("" if r.passed else f" ({sum(not c.passed for c in r.checks)} check(s) failing)"))
+                   + (" (grader error)" if r.grader_error else "" if r.passed
+                      else f" ({sum(not c.passed for c in r.checks)} check(s) failing)"))
         for c in r.checks:
             tests.append({
                 "name": f"{prefix}{c.id} — {c.title}",
@@ -252,8 +204,12 @@ def choose(notebooks: list[Path], assignment: str) -> Path | None:
     if len(notebooks) == 1:
         return notebooks[0]
     for p in notebooks:
-        if named_assignments(p)[0] == assignment:
-            return p
+        try:
+            if json.loads(p.read_text(encoding="utf-8")).get("metadata", {}).get("day4", {}).get(
+                    "assignment") == assignment:
+                return p
+        except (OSError, ValueError, AttributeError):
+            continue
     return notebooks[0]
 
 
@@ -282,7 +238,12 @@ def run(root: Path) -> dict:
             if len(nbs) > 1:
                 note = (f"{len(nbs)} notebooks were submitted; graded {nb.relative_to(root / 'submission')} "
                         f"(submit only {assignment}.ipynb)")
-            r = pinned(nb, _student(root), assignment, grade.Options(), secret=secret)
+            sandbox = bool(cfg.get("sandbox", True))
+            opts = with_options(grade.Options(), sandbox=False) if not sandbox else grade.Options()
+            r = pinned(nb, _student(root), assignment, opts, secret=secret)
+            if not sandbox:
+                note = ("⚠ graded WITHOUT the kernel sandbox (autograder built with --no-sandbox)"
+                        + ("\n" + note if note else ""))
             data = results([r], extra_output=note)
     except Exception as exc:  # never leave Gradescope without a results.json
         data = {"score": 0.0, "execution_time": int(round(time.perf_counter() - t0)),
@@ -312,8 +273,11 @@ def _files(folder: Path):
             yield p, rel
 
 
-def build(out: Path, assignment: str, repo: Path = REPO) -> Path:
-    """Write the autograder zip for ``assignment`` to ``out``; returns ``out``."""
+def build(out: Path, assignment: str, repo: Path = REPO, *, sandbox: bool = True) -> Path:
+    """Write the autograder zip for ``assignment`` to ``out``; returns ``out``.
+
+    ``sandbox=False`` (``--no-sandbox``) makes the autograder grade without the kernel sandbox:
+    only for an image where user namespaces are refused, and every results.json says so."""
     from . import __version__
     from .checks import registry
 
@@ -338,7 +302,8 @@ def build(out: Path, assignment: str, repo: Path = REPO) -> Path:
         for rel in ("environment.toml", "pyproject.toml", "tools/bootstrap.py"):
             put(z, rel, (repo / rel).read_bytes(), 0o755 if rel.endswith(".py") else 0o644)
         put(z, CONFIG, json.dumps({"assignment": assignment, "grader_version": __version__,
-                                   "max_score": registry.get(assignment).max_score}, indent=1).encode())
+                                   "max_score": registry.get(assignment).max_score,
+                                   "sandbox": bool(sandbox)}, indent=1).encode())
         put(z, SECRET, (secrets.token_hex(32) + "\n").encode(), 0o600)
     os.replace(tmp, out)
     return out
@@ -358,9 +323,12 @@ def main(argv: list[str] | None = None) -> int:
     bp = argparse.ArgumentParser(prog="python -m grader gradescope")
     bp.add_argument("out", type=Path, metavar="OUT.zip")
     bp.add_argument("--assignment", required=True, metavar="NAME")
+    bp.add_argument("--no-sandbox", action="store_true",
+                    help="grade without the kernel sandbox (only for an image that refuses user "
+                         "namespaces; every results.json then says so)")
     args = bp.parse_args(argv)
     try:
-        path = build(args.out, args.assignment)
+        path = build(args.out, args.assignment, sandbox=not args.no_sandbox)
     except KeyError as exc:
         bp.error(str(exc).strip("'\""))
     print(f"gradescope: {path} ({path.stat().st_size / 1e6:.1f} MB) for {args.assignment}; "

@@ -157,7 +157,7 @@ def reference_figure(report: SubmissionReport, check_id: str) -> bytes | None:
     """The reference version of a figure check's plot, as PNG bytes (rendered here)."""
     import numpy as np
 
-    from . import grade
+    from . import plan
     from .checks import registry
     from .checks.base import FunctionCheck
 
@@ -173,12 +173,12 @@ def reference_figure(report: SubmissionReport, check_id: str) -> bytes | None:
     for s in series.values():
         fc = a.check(s["check"])
         assert isinstance(fc, FunctionCheck)
-        case = fc.cases(grade.check_rng(report.seed, fc.id), True)[int(s["case"])]
+        case = fc.cases(plan.check_rng(report.seed, fc.id), True)[int(s["case"])]
         needed[(fc.id, int(s["case"]))] = (fc, case)
     key = json.dumps({f"{k[0]}:{k[1]}": v[1] for k, v in needed.items()}, sort_keys=True)
     if key in _reference_png_cache:
         return _reference_png_cache[key]
-    results = {k: grade._expect(fc, case) for k, (fc, case) in needed.items()}
+    results = {k: plan.expect(fc, case) for k, (fc, case) in needed.items()}
 
     import matplotlib
 

@@ -94,18 +94,70 @@ def test_the_student_release_scores_zero_without_grader_error():
     assert r.score == 0 and all("not implemented yet" in c.message for c in function_checks)
 
 
-def test_without_the_fs_sandbox_writes_are_detected(tmp_path):
-    """Where namespaces are unavailable: the write happens, and the report says so."""
-    from grader.execute import Limits
+def test_without_the_sandbox_the_report_says_so(tmp_path):
+    """--no-sandbox (Options(sandbox=False)): the kernel is unconfined, the write happens, and
+    every report says the sandbox was off (the grader refuses to grade unconfined otherwise)."""
     from grader.grade import Options, grade_notebook
     from fixtures import hostile
 
     sub, sentinel = tmp_path / "mallory", tmp_path / "sentinel"
     sentinel.mkdir()
     hostile.outside(sub, sentinel, escape=False)
-    r = grade_notebook(sub / lab03.NOTEBOOK, "mallory", Options(limits=Limits(readonly_fs=False)))
-    assert r.sandbox == "off" and r.grader_error is None
-    integrity = next(c for c in r.checks if c.id == "integrity")
-    assert "NOT blocked" in integrity.message
-    assert "files in the submission's own folder changed during grading: + pwned.txt" in integrity.message
+    r = grade_notebook(sub / lab03.NOTEBOOK, "mallory", Options(sandbox=False))
+    assert r.grader_error is None, r.errors
+    assert r.sandbox.startswith("OFF") and "unconfined" in r.sandbox
+    assert (sentinel / "pwned.txt").exists()          # nothing blocked it: that is what OFF means
     assert r.score == r.max_score
+
+
+# --- the assignment is fixed by where a notebook is submitted; secrets; Gradescope JSON ------
+
+
+def test_assignment_fixed_by_the_command_not_the_notebook(tmp_path):
+    """A finished 04 saved under 03's name, graded as 03: a failure that says why (no kernel)."""
+    other = REPO / "solutions" / "04_computed_torque.ipynb"
+    nb = tmp_path / "alice" / "03_gravity_comp_lab.ipynb"
+    nb.parent.mkdir()
+    nb.write_bytes(other.read_bytes())
+    out, gs = tmp_path / "r.json", tmp_path / "results.json"
+    proc = grader(str(nb), "--assignment", "03_gravity_comp_lab", "--json", str(out), "--gradescope", str(gs))
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    r = json.loads(out.read_text())["submissions"][0]
+    from grader.checks import registry
+
+    assert r["assignment"] == "03_gravity_comp_lab" and r["score"] == 0
+    assert [c["id"] for c in r["checks"]] == [c.id for c in registry.get("03_gravity_comp_lab").checks]
+    assert all("'04_computed_torque' (its metadata says so)" in c["message"] for c in r["checks"])
+    g = json.loads(gs.read_text())
+    assert g["score"] == 0 and len(g["tests"]) == len(r["checks"])
+    assert {t["status"] for t in g["tests"]} == {"failed"}
+
+
+def test_unknown_assignment_and_gradescope_usage_errors(tmp_path):
+    nb = tmp_path / "bob" / "01_mj_rne.ipynb"
+    nb.parent.mkdir()
+    nb.write_text("{}")
+    assert grader(str(nb), "--assignment", "99_nothing").returncode == 2
+    assert grader("gradescope", str(tmp_path / "x.zip"), "--assignment", "99_nothing").returncode == 2
+    assert grader("gradescope", str(tmp_path / "x.zip")).returncode == 2      # --assignment is required
+    assert not (tmp_path / "x.zip").exists()
+
+
+def test_secret_file_changes_the_hidden_cases(tmp_path, monkeypatch):
+    from grader import gradescope, plan
+
+    for k in ("DAY4_SECRET", "DAY4_SECRET_FILE"):
+        monkeypatch.setenv(k, "x")     # recorded, so use_secret's writes are undone after the test
+        monkeypatch.delenv(k)
+    nb = b'{"cells": [], "metadata": {}}'
+    seeds = set()
+    for i in range(2):
+        f = tmp_path / f"secret{i}"
+        f.write_text(f"secret-{i}-0123456789abcdef\n")
+        secret = gradescope.use_secret(f)
+        assert plan.load_secret().value == secret == f.read_bytes().strip()
+        seeds.add(plan.seed_for(secret, "alice", "01_mj_rne", nb))
+    assert len(seeds) == 2
+    (tmp_path / "short").write_text("abc")
+    with pytest.raises(ValueError):
+        gradescope.use_secret(tmp_path / "short")

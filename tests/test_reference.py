@@ -1,6 +1,6 @@
-"""The reference physics against the measured facts in FINDINGS.md, and its own identities.
+"""The reference physics against the measured facts (docs/course-text-vs-mujoco.md), and its own identities.
 
-Tolerances: numbers FINDINGS gives to 3–4 significant figures are matched to 1–2 %; the
+Tolerances: numbers the measurements give to 3–4 significant figures are matched to 1–2 %; the
 6e-7 rad tail of the push transient (a decaying quantity) to 5 %. If MuJoCo or the model
 drift, these fail first — which is what they are for.
 """
