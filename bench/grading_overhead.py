@@ -1,99 +1,523 @@
-"""Grading overhead: a full grading vs a bare nbclient execution of the same notebook.
+"""Grading benchmark (`make bench`): the goals of issue 10, measured side by side in one run.
 
-    python bench/grading_overhead.py [-n 5] [NOTEBOOK]
+    python bench/grading_overhead.py [--n 20] [--reps 3] [--json FILE] [NOTEBOOK]
 
-Alternates, on the same machine in one run, N bare executions of the notebook (a plain
-``nbclient.NotebookClient``, the same ``python3`` kernel, a fresh temporary folder as cwd
-and output folder) with N full gradings (``grader.grade.grade_notebook``, the in-process
-API: sandboxed kernel, every cell, every probe, every reference comparison, figure and
-metrics checks). One untimed run of each comes first (imports, disk caches, the grader's
-per-process caches of deterministic reference results). Each grading uses a new student
-id, so its hidden cases (and their reference results) are new every time — as in a batch.
+On the same notebook (default ``solutions/03_gravity_comp_lab.ipynb``), in one run:
 
-Prints the medians and their ratio; the goal is a ratio ≤ 1.3. Nothing here is a test:
-speed depends on the machine.
+1. **bare**: a plain ``nbclient.NotebookClient`` executes a copy of the notebook (the same
+   ``python3`` kernel, ``MPLBACKEND=Agg``, cwd and ``DAY4_OUTPUT_DIR`` a fresh temporary
+   folder) — alternated with
+2. **one lab**: the grader in-process (``grader.grade.grade_notebook``: sandboxed kernel,
+   every cell, every probe, every reference comparison) on the same notebook;
+3. **batch**: N copies of the notebook in N student folders, graded by the CLI
+   (``python -m grader DIR -j 1 --json …`` and ``-j 2``) in a subprocess: wall time, CPU of
+   the whole process tree (``resource.getrusage(RUSAGE_CHILDREN)``), peak RSS of the grader
+   parent (``psutil`` + ``/proc/PID/status`` VmHWM, polled), and the median of each stage the
+   grader reports in ``timings`` (kernel_start, cells, probes, compare, …);
+4. ``model.load()`` in a fresh interpreter: first load (empty cache) and cached load;
+5. ``python -m day4.check`` on a copy, when ``day4/check.py`` exists.
+
+It prints a table of the issue's goals (measured value, goal, PASS/MISS; "n/a" where the
+feature that a goal measures does not exist yet) and exits 1 when a goal is missed. One
+untimed run of bare and graded execution comes first (disk caches, the model cache, the
+grader's per-process caches). Nothing here is a test: speed depends on the machine.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
 
-GOAL = 1.3
+DEFAULT_NOTEBOOK = REPO / "solutions" / "03_gravity_comp_lab.ipynb"
+CLASS_SIZE = 100          # the goal's batch: "100 lab submissions at -j 2"
+STAGES = ("kernel_start", "cells", "probes", "compare")
 
 
-def bare_run(path: Path) -> float:
+# ---------------------------------------------------------------------------
+# Goals: pure logic (tests/test_bench.py)
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Goal:
+    key: str          # the measurement it reads
+    text: str         # as written in the issue
+    limit: float
+    unit: str
+
+
+GOALS = (
+    Goal("one_lab_ratio", "One lab: grader ≤ 0.8× a bare nbclient execution of the same notebook",
+         0.8, "×"),
+    Goal("class_j2_s", "100 lab submissions at `-j 2`: ≤ 90 s", 90.0, "s"),
+    Goal("cpu_per_submission_s", "per-submission CPU ≤ 1.8 s", 1.8, "s"),
+    Goal("model_load_cached_s", "A student's notebook: `model.load()` ≤ 0.1 s after the first run",
+         0.1, "s"),
+    Goal("warm_parent_rss_mb", "Memory: a warm parent ≤ 400 MB RSS", 400.0, "MB"),
+)
+
+
+@dataclass(frozen=True)
+class Row:
+    goal: Goal
+    value: float | None
+    status: str       # PASS, MISS, n/a or INVALID
+    note: str = ""
+
+
+def evaluate(measured: dict[str, float | None], notes: dict[str, str] | None = None,
+             invalid: set[str] | frozenset[str] = frozenset()) -> list[Row]:
+    """One row per goal: PASS when ``value ≤ limit``, MISS when above, n/a when not measured
+    (the feature does not exist yet), INVALID when the run it comes from did not grade
+    correctly (a fast failure is no speed-up)."""
+    notes = notes or {}
+    rows = []
+    for g in GOALS:
+        v = measured.get(g.key)
+        if g.key in invalid:
+            status = "INVALID"
+        elif v is None:
+            status = "n/a"
+        else:
+            status = "PASS" if v <= g.limit else "MISS"
+        rows.append(Row(g, v, status, notes.get(g.key, "")))
+    return rows
+
+
+def exit_code(rows: list[Row]) -> int:
+    """1 when a goal is missed or could not be measured on a correct grading run, else 0."""
+    return 1 if any(r.status in ("MISS", "INVALID") for r in rows) else 0
+
+
+def _fmt(v: float | None, unit: str) -> str:
+    if v is None:
+        return "n/a"
+    if unit == "×":
+        return f"{v:.2f}×"
+    return f"{v:.3f} {unit}" if v < 1 else f"{v:.1f} {unit}" if v >= 10 else f"{v:.2f} {unit}"
+
+
+def goal_table(rows: list[Row]) -> str:
+    w = max(len(r.goal.text) for r in rows)
+    lines = [f"{'goal (issue 10)':<{w}}  {'measured':>11}  {'goal':>9}  status",
+             "-" * (w + 33)]
+    for r in rows:
+        lim = f"≤ {r.goal.limit:g}{'×' if r.goal.unit == '×' else ' ' + r.goal.unit}"
+        lines.append(f"{r.goal.text:<{w}}  {_fmt(r.value, r.goal.unit):>11}  {lim:>9}  {r.status}"
+                     + (f"   ({r.note})" if r.note else ""))
+    return "\n".join(lines)
+
+
+def stage_medians(report_json: dict) -> dict[str, float]:
+    """Median over submissions of every stage in ``timings`` (the grader's ``--json``)."""
+    per: dict[str, list[float]] = {}
+    for sub in report_json.get("submissions", []):
+        for k, v in (sub.get("timings") or {}).items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                per.setdefault(k, []).append(float(v))
+    return {k: statistics.median(v) for k, v in per.items()}
+
+
+def warm_parent_rss(report_json: dict) -> float | None:
+    """``timings['warm_parent_rss_mb']`` (max over submissions) once the grader reports it."""
+    vals = [float(s["timings"]["warm_parent_rss_mb"]) for s in report_json.get("submissions", [])
+            if isinstance((s.get("timings") or {}).get("warm_parent_rss_mb"), (int, float))]
+    return max(vals) if vals else None
+
+
+def failures(report_json: dict) -> list[str]:
+    """Students whose submission did not pass (the bench grades correct solutions only)."""
+    out = []
+    for s in report_json.get("submissions", []):
+        bad = s.get("grader_error") or [c["id"] for c in s.get("checks", []) if not c.get("passed")]
+        if bad:
+            out.append(f"{s.get('student')}: {bad}")
+    return out
+
+
+def project(wall_s: float, n: int, target: int = CLASS_SIZE) -> float:
+    """Linear projection of a batch's wall time from N submissions to ``target``."""
+    return wall_s / n * target
+
+
+# ---------------------------------------------------------------------------
+# Measurements
+# ---------------------------------------------------------------------------
+
+
+def _env(**extra: str) -> dict[str, str]:
+    pp = os.environ.get("PYTHONPATH")
+    return {**os.environ, "PYTHONPATH": str(REPO) + (os.pathsep + pp if pp else ""),
+            "MPLBACKEND": "Agg", **extra}
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def bare_run(path: Path, cpu: list[float] | None = None) -> float:
+    """Wall time of one bare execution; its kernel's CPU (it is waited for) goes to ``cpu``."""
     import nbformat
     from nbclient import NotebookClient
 
-    nb = nbformat.read(path, as_version=4)
     tmp = Path(tempfile.mkdtemp(prefix="day4-bench-bare-"))
-    pp = os.environ.get("PYTHONPATH")
-    env = {**os.environ, "PYTHONPATH": str(REPO) + (os.pathsep + pp if pp else ""),
-           "MPLBACKEND": "Agg", "DAY4_OUTPUT_DIR": str(tmp)}
-    shutil.copy(path, tmp / path.name)
     try:
-        t0 = time.perf_counter()
+        copy = tmp / path.name
+        shutil.copy(path, copy)
+        nb = nbformat.read(copy, as_version=4)
+        c0, t0 = _children_cpu(), time.perf_counter()
         client = NotebookClient(nb, kernel_name="python3", timeout=600,
                                 resources={"metadata": {"path": str(tmp)}})
-        client.execute(env=env, stderr=subprocess.DEVNULL)  # as the grader: no kernel chatter
-        return time.perf_counter() - t0
+        client.execute(env=_env(DAY4_OUTPUT_DIR=str(tmp)), stderr=subprocess.DEVNULL)
+        dt = time.perf_counter() - t0
+        if cpu is not None:
+            cpu.append(_children_cpu() - c0)
+        return dt
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def graded_run(path: Path, student: str) -> tuple[float, object]:
+def graded_run(path: Path, student: str):
     from grader.grade import grade_notebook
 
     t0 = time.perf_counter()
     r = grade_notebook(path, student)
-    dt = time.perf_counter() - t0
-    if r.grader_error or not r.passed:
-        bad = [(c.id, c.message) for c in r.checks if not c.passed]
-        raise SystemExit(f"grading did not pass: {r.grader_error or bad}")
-    return dt, r
+    return time.perf_counter() - t0, r
+
+
+class TreeSampler:
+    """Polls a process and its descendants: RSS (the parent's peak, the largest process's,
+    the tree's) and CPU time.
+
+    CPU: ``RUSAGE_CHILDREN`` counts only descendants that were waited for; a warm parent
+    that lets the kernel reap its children (``SIGCHLD`` ignored) hides theirs. So the
+    sampler also keeps the last CPU time (user + system, own) seen of every process of the
+    tree; their sum misses at most one poll interval per process (what it used after its last
+    sample). The batch reports the larger of the two totals.
+    """
+
+    def __init__(self, pid: int, interval: float = 0.05):
+        import psutil
+
+        self.proc = psutil.Process(pid)
+        self.interval = interval
+        self.parent_peak = 0       # bytes
+        self.tree_peak = 0         # the sum over the tree at one instant
+        self.process_peak = 0      # the largest single process (a worker, a kernel)
+        self.cpu: dict[tuple[int, float], float] = {}   # (pid, create time) → last CPU seen (s)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    @property
+    def cpu_s(self) -> float:
+        return sum(self.cpu.values())
+
+    def _hwm(self) -> int:
+        try:  # the kernel's own high-water mark: exact between two polls
+            with open(f"/proc/{self.proc.pid}/status") as f:
+                for line in f:
+                    if line.startswith("VmHWM:"):
+                        return int(line.split()[1]) * 1024
+        except OSError:
+            pass
+        return 0
+
+    def _sample(self, p) -> int:
+        with p.oneshot():
+            t = p.cpu_times()
+            self.cpu[(p.pid, p.create_time())] = t.user + t.system
+            return p.memory_info().rss
+
+    def _run(self) -> None:
+        import psutil
+
+        while not self._stop.is_set():
+            try:
+                rss = self._sample(self.proc)
+                self.parent_peak = max(self.parent_peak, rss, self._hwm())
+                total, largest = rss, rss
+                for c in self.proc.children(recursive=True):
+                    try:
+                        r = self._sample(c)
+                    except psutil.Error:
+                        continue
+                    total += r
+                    largest = max(largest, r)
+                self.tree_peak = max(self.tree_peak, total)
+                self.process_peak = max(self.process_peak, largest, self.parent_peak)
+            except psutil.Error:
+                return
+            self._stop.wait(self.interval)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+
+
+@dataclass
+class Batch:
+    jobs: int
+    n: int
+    wall_s: float
+    cpu_s: float
+    parent_peak_mb: float
+    tree_peak_mb: float
+    process_peak_mb: float
+    stages: dict[str, float]
+    report: dict
+    returncode: int
+
+    @property
+    def per_submission_s(self) -> float:
+        return self.wall_s / self.n
+
+    @property
+    def cpu_per_submission_s(self) -> float:
+        return self.cpu_s / self.n
+
+
+def make_batch(notebook: Path, n: int, root: Path) -> Path:
+    folder = root / "class"
+    for i in range(n):
+        d = folder / f"student-{i + 1:03d}"
+        d.mkdir(parents=True)
+        shutil.copy(notebook, d / notebook.name)
+    return folder
+
+
+def run_batch(folder: Path, n: int, jobs: int, out: Path) -> Batch:
+    cmd = [sys.executable, "-m", "grader", str(folder), "-j", str(jobs), "--quiet", "--json", str(out)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
+    with TreeSampler(proc.pid) as s:
+        _, err = proc.communicate()
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    waited = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    cpu = max(waited, s.cpu_s)
+    report = json.loads(out.read_text()) if out.is_file() else {"submissions": []}
+    if proc.returncode not in (0, 1) and err:
+        print(err[-2000:], file=sys.stderr)
+    return Batch(jobs, n, wall, cpu, s.parent_peak / 2**20, s.tree_peak / 2**20, s.process_peak / 2**20,
+                 stage_medians(report), report, proc.returncode)
+
+
+MODEL_PROBE = """
+import time
+t0 = time.perf_counter()
+import mujoco
+from day4 import model
+t1, c1 = time.perf_counter(), time.process_time()
+model.load()
+t2, c2 = time.perf_counter(), time.process_time()
+print(t1 - t0, t2 - t1, c2 - c1)
+"""
+
+
+def model_load(cache: Path | None) -> tuple[float, float, float]:
+    """(import mujoco + day4.model, model.load() wall, its CPU) in a fresh interpreter, in s."""
+    env = _env(**({"DAY4_MODEL_CACHE": str(cache)} if cache else {}))
+    r = subprocess.run([sys.executable, "-c", MODEL_PROBE], env=env, capture_output=True, text=True,
+                       check=True, cwd=tempfile.gettempdir())
+    a, b, c = r.stdout.split()[-3:]
+    return float(a), float(b), float(c)
+
+
+def model_cache_numbers(reps: int) -> dict[str, float]:
+    """First load into an empty cache folder, then the cached load (median of ``reps``)."""
+    from day4 import model
+
+    tmp = Path(tempfile.mkdtemp(prefix="day4-bench-cache-"))
+    try:
+        _, first, _ = model_load(tmp)
+        size = sum(p.stat().st_size for p in tmp.glob("*nominal*.mjb"))
+        cached = [model_load(tmp)[1] for _ in range(reps)]
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    model_load(None)  # the user's own cache (what a student's notebook uses): fill it first
+    user = [model_load(None) for _ in range(reps)]
+    return {"first": first, "cached": statistics.median(cached),
+            "user_cache": statistics.median(u[1] for u in user),
+            "user_cache_cpu": statistics.median(u[2] for u in user),
+            "mjb_mb": size / 1e6, "cache_dir": str(model.cache_dir())}
+
+
+def check_run(notebook: Path) -> tuple[float, int] | None:
+    if not (REPO / "day4" / "check.py").is_file():
+        return None
+    tmp = Path(tempfile.mkdtemp(prefix="day4-bench-check-"))
+    try:
+        shutil.copy(notebook, tmp / notebook.name)
+        t0 = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "day4.check", str(tmp / notebook.name), "-j", "1"],
+                           cwd=tmp, env=_env(), capture_output=True, text=True)
+        return time.perf_counter() - t0, r.returncode
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------
+# Main
+# ---------------------------------------------------------------------------
+
+
+def _load() -> str:
+    """The 1-minute load average: other work on the machine slows every number here."""
+    try:
+        return f"{os.getloadavg()[0]:.1f}"
+    except OSError:
+        return "n/a"
+
+
+def _rel(p: Path) -> str:
+    return str(p.relative_to(REPO)) if p.is_relative_to(REPO) else str(p)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("notebook", nargs="?", type=Path, default=DEFAULT_NOTEBOOK)
+    ap.add_argument("--n", type=int, default=int(os.environ.get("BENCH_N") or 20),
+                    help="submissions per batch (default $BENCH_N or 20)")
+    ap.add_argument("--reps", type=int, default=3, help="timed bare/graded runs of one lab (default 3)")
+    ap.add_argument("--json", type=Path, metavar="FILE", help="also write every measurement as JSON")
+    return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("notebook", nargs="?", type=Path,
-                    default=REPO / "solutions" / "03_gravity_comp_lab.ipynb")
-    ap.add_argument("-n", type=int, default=5, help="timed runs of each (default 5)")
+    ap = build_parser()
     args = ap.parse_args(argv)
+    if args.n < 1 or args.reps < 1:
+        ap.error("--n and --reps must be at least 1")
     os.environ.setdefault("MPLBACKEND", "Agg")
+    nb = args.notebook.resolve()
+    print(f"notebook {_rel(nb)} · {os.cpu_count()} CPUs · batch N = {args.n} · {args.reps} reps · "
+          f"load average {_load()}", flush=True)
 
-    t0 = time.perf_counter()
-    graded_run(args.notebook, "bench-warmup")
-    cold = time.perf_counter() - t0
-    bare_run(args.notebook)
-
-    bare, graded, checks = [], [], 0
-    for i in range(args.n):
-        bare.append(bare_run(args.notebook))
-        dt, r = graded_run(args.notebook, f"bench-{i}")
+    # 1-2. one lab: bare vs graded, alternated, after one untimed run of each
+    graded_run(nb, "bench-warmup")
+    bare_run(nb)
+    bare, bare_cpu, graded, one_stages, one_bad = [], [], [], [], []
+    for i in range(args.reps):
+        bare.append(bare_run(nb, bare_cpu))
+        dt, r = graded_run(nb, f"bench-{i}")
         graded.append(dt)
-        checks = len(r.checks)
-        print(f"  run {i + 1}/{args.n}: bare {bare[-1]:.2f} s, graded {graded[-1]:.2f} s", flush=True)
-
+        one_stages.append(r.timings)
+        if r.grader_error or not r.passed:
+            one_bad.append(r.grader_error or [c.id for c in r.checks if not c.passed])
+            print(f"  ! grading did not pass: {one_bad[-1]}")
+        print(f"  one lab {i + 1}/{args.reps}: bare {bare[-1]:.2f} s, graded {graded[-1]:.2f} s", flush=True)
     mb, mg = statistics.median(bare), statistics.median(graded)
-    ratio = mg / mb
+
+    # 3. batches at -j 1 and -j 2 on the same N notebooks
+    batches: dict[int, Batch] = {}
+    with tempfile.TemporaryDirectory(prefix="day4-bench-batch-") as tmp:
+        folder = make_batch(nb, args.n, Path(tmp))
+        for jobs in (1, 2):
+            b = run_batch(folder, args.n, jobs, Path(tmp) / f"j{jobs}.json")
+            batches[jobs] = b
+            print(f"  batch -j {jobs}: {b.wall_s:.1f} s for {args.n} ({b.per_submission_s:.2f} s each), "
+                  f"exit {b.returncode}", flush=True)
+            for f in failures(b.report)[:3]:
+                print(f"  ! {f}")
+
+    # 4-5. model loading, make check
+    mc = model_cache_numbers(args.reps)
+    chk = check_run(nb)
+
+    # ---- report
     print()
-    print(f"notebook: {args.notebook.relative_to(REPO) if args.notebook.is_relative_to(REPO) else args.notebook}")
-    print(f"{'':24}{'median':>9}{'min':>9}{'max':>9}")
-    print(f"{'bare nbclient (s)':24}{mb:9.2f}{min(bare):9.2f}{max(bare):9.2f}")
-    print(f"{'full grading (s)':24}{mg:9.2f}{min(graded):9.2f}{max(graded):9.2f}")
-    print(f"{'ratio graded / bare':24}{ratio:9.2f}   goal ≤ {GOAL}  {'✓' if ratio <= GOAL else '✗'}")
-    print(f"(first grading in a fresh process, untimed above: {cold:.2f} s; {checks} checks per grading)")
-    return 0
+    print(f"{'':34}{'median':>9}{'min':>9}{'max':>9}")
+    print(f"{'bare nbclient (s)':34}{mb:9.2f}{min(bare):9.2f}{max(bare):9.2f}")
+    print(f"{'grader, one lab (s)':34}{mg:9.2f}{min(graded):9.2f}{max(graded):9.2f}")
+    print(f"{'ratio grader / bare':34}{mg / mb:9.2f}")
+    print(f"{'bare nbclient, kernel CPU (s)':34}{statistics.median(bare_cpu):9.2f}"
+          f"{min(bare_cpu):9.2f}{max(bare_cpu):9.2f}")
+    one = stage_medians({"submissions": [{"timings": t} for t in one_stages]})
+    print("one lab, medians of the grader's timings: " + ", ".join(
+        f"{k} {v:.2f} {'MB' if k.endswith('_mb') else 's'}" for k, v in one.items()))
+    print()
+    keys = list(STAGES) + sorted({k for b in batches.values() for k in b.stages} - set(STAGES))
+    hdr = f"{'batch of ' + str(args.n):34}" + "".join(f"{'-j ' + str(j):>12}" for j in batches)
+    print(hdr)
+    rows = [("wall (s)", lambda b: b.wall_s), ("per submission, wall (s)", lambda b: b.per_submission_s),
+            ("per submission, CPU (s)", lambda b: b.cpu_per_submission_s),
+            (f"projected {CLASS_SIZE} submissions (s)", lambda b: project(b.wall_s, b.n)),
+            ("grader parent peak RSS (MB)", lambda b: b.parent_peak_mb),
+            ("largest process peak RSS (MB)", lambda b: b.process_peak_mb),
+            ("process tree peak RSS (MB)", lambda b: b.tree_peak_mb)]
+    rows += [(f"median {k} ({'MB' if k.endswith('_mb') else 's'})", lambda b, k=k: b.stages.get(k))
+             for k in keys]
+    for name, f in rows:
+        cells = "".join(f"{'—' if f(b) is None else format(f(b), '.2f'):>12}" for b in batches.values())
+        print(f"{name:34}{cells}")
+    print()
+    print(f"model.load(): first {mc['first']:.3f} s (empty cache), cached {mc['cached']:.3f} s, "
+          f"in the user's cache ({mc['cache_dir']}) {mc['user_cache']:.3f} s "
+          f"(CPU {mc['user_cache_cpu']:.3f} s, both threads); nominal .mjb {mc['mjb_mb']:.1f} MB")
+    if chk is None:
+        print("make check: skipped (day4/check.py does not exist)")
+    else:
+        print(f"make check (python -m day4.check, one lab, -j 1): {chk[0]:.2f} s, exit {chk[1]}")
+    print()
+
+    print(f"load average at the end: {_load()} (on {os.cpu_count()} CPUs)")
+    print()
+    j2 = batches[2]
+    warm = warm_parent_rss(j2.report)
+    measured = {
+        "one_lab_ratio": mg / mb,
+        "class_j2_s": project(j2.wall_s, j2.n),
+        "cpu_per_submission_s": j2.cpu_per_submission_s,
+        "model_load_cached_s": mc["user_cache"],
+        "warm_parent_rss_mb": warm,
+    }
+    notes = {
+        "one_lab_ratio": f"{mg:.2f} s / {mb:.2f} s",
+        "class_j2_s": f"measured N = {j2.n}: {j2.wall_s:.1f} s, projected linearly to {CLASS_SIZE}",
+        "cpu_per_submission_s": f"-j 2, process tree; -j 1: {batches[1].cpu_per_submission_s:.2f} s",
+        "model_load_cached_s": f"fresh interpreter; first run {mc['first']:.2f} s; "
+                               f"CPU {mc['user_cache_cpu']:.3f} s",
+        "warm_parent_rss_mb": ("from the grader's timings['warm_parent_rss_mb']" if warm is not None
+                               else "no warm kernels yet"),
+    }
+    invalid = set()
+    if one_bad:
+        invalid.add("one_lab_ratio")
+    if failures(j2.report) or j2.returncode != 0 or len(j2.report.get("submissions", [])) != j2.n:
+        invalid |= {"class_j2_s", "cpu_per_submission_s"}
+    table = evaluate(measured, notes, invalid)
+    print(goal_table(table))
+    if args.json:
+        args.json.write_text(json.dumps({
+            "n": args.n, "bare_s": bare, "bare_cpu_s": bare_cpu, "graded_s": graded, "one_lab_stages": one,
+            "batches": {j: {k: v for k, v in vars(b).items() if k != "report"} for j, b in batches.items()},
+            "model_load": mc, "check": chk, "goals": {r.goal.key: [r.value, r.status] for r in table},
+        }, indent=1))
+    if invalid:
+        print("\nINVALID: some gradings did not pass (see the ! lines above); their timings are "
+              "not those of a correct grading run")
+    return exit_code(table)
 
 
 if __name__ == "__main__":

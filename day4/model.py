@@ -3,18 +3,31 @@
 Resolution order: ``$MENAGERIE_PATH`` (a user's own ``mujoco_menagerie`` clone, the seed's
 layout) first, else the PyPI wheel named in ``environment.toml``. The XML files are
 hashed against the manifest; a mismatch is a visible drift warning, not an error.
+
+Compiled models (nominal and payload variants) are cached in MuJoCo's binary format in
+:func:`cache_dir` (``$DAY4_MODEL_CACHE`` overrides it), keyed by the model files, the
+mujoco version and the variant; an entry is verified (key, size, sha256) on every read and
+rebuilt when stale or corrupt. A folder that cannot be written (a read-only grading
+sandbox) is only read: the model is then compiled from XML, with the same result.
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
 import hashlib
 import importlib.util
+import json
+import logging
 import os
+import tempfile
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
+import numpy as np
 
 from . import manifest
 
@@ -112,28 +125,249 @@ def check_drift(info: SceneInfo | None = None) -> list[str]:
 _seen: set[str] = set()  # drift messages already printed in this process
 
 
-@functools.cache
-def _compiled(path: str, payload_mass: float) -> mujoco.MjModel:
+# ---------------------------------------------------------------------------
+# Compiled-model cache
+# ---------------------------------------------------------------------------
+# Compiling the scene from XML takes ~0.5 s; loading MuJoCo's binary format (.mjb) of the
+# same model takes ~0.04 s. Each compiled variant is stored once per machine, keyed by
+# everything its compilation depends on, and verified on every read.
+
+CACHE_ENV = "DAY4_MODEL_CACHE"
+# Bump whenever the key, the entry layout or the code that builds a variant changes.
+CACHE_FORMAT = 1
+# Entries (~40 MB each) kept besides the two the lab always uses (nominal, the manifest's
+# payload): the grader's hidden cases draw random payload masses, one or two per submission.
+CACHE_MAX_EXTRA = 8
+
+_log = logging.getLogger(__name__)
+
+# The payload edit (one MjSpec body + geom on the hand); part of every payload entry's key.
+_PAYLOAD_GEOM = {"name": "payload", "type": "sphere", "contype": 0, "conaffinity": 0,
+                 "rgba": [0.9, 0.3, 0.1, 1.0]}
+
+
+def cache_dir() -> Path | None:
+    """``$DAY4_MODEL_CACHE``, else ``$XDG_CACHE_HOME/day4-models``, else ``~/.cache/day4-models``.
+
+    ``None`` when no home folder can be determined (then nothing is cached).
+    """
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    if xdg:
+        return Path(xdg) / "day4-models"
+    try:
+        return Path.home() / ".cache" / "day4-models"
+    except (RuntimeError, KeyError):  # no HOME and no passwd entry
+        return None
+
+
+def _variant(payload_mass: float) -> dict:
+    """What the compilation does on top of the XML (part of the cache key)."""
     if payload_mass == 0.0:
-        return mujoco.MjModel.from_xml_path(path)
+        return {"edit": "none"}
     lab = manifest.lab()
-    spec = mujoco.MjSpec.from_file(path)
-    hand = spec.body(manifest.model_section()["hand_body"])
-    body = hand.add_body(name="payload", pos=[0.0, 0.0, lab.payload_offset])
+    return {"edit": "payload", "parent": manifest.model_section()["hand_body"],
+            "mass": float(payload_mass), "offset": lab.payload_offset,
+            "radius": lab.payload_radius, **_PAYLOAD_GEOM}
+
+
+def cache_key(scene: Path, payload_mass: float = 0.0) -> dict:
+    """Everything a compiled variant depends on: the XML files' sha256 (every ``*.xml``
+    beside the scene), the other files of the model folder (name, size, mtime: hashing
+    33 MB of meshes on every load would cost more than the load), the mujoco version, the
+    variant."""
+    folder = scene.parent
+    xml, other = {}, []
+    for p in sorted(folder.rglob("*")):
+        if not p.is_file():
+            continue
+        rel = p.relative_to(folder).as_posix()
+        if p.suffix.lower() == ".xml":
+            xml[rel] = _sha256(p)
+        else:
+            st = p.stat()
+            other.append([rel, st.st_size, st.st_mtime_ns])
+    return {"format": CACHE_FORMAT, "mujoco": mujoco.__version__, "scene": scene.name,
+            "xml_sha256": xml, "files": other, "variant": _variant(float(payload_mass))}
+
+
+def _entry_paths(folder: Path, key: dict) -> tuple[Path, Path]:
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:24]
+    v = key["variant"]
+    tag = "nominal" if v["edit"] == "none" else f"payload{v['mass']:g}kg"
+    stem = f"panda-{tag}-mujoco{key['mujoco']}-{digest}"
+    return folder / f"{stem}.mjb", folder / f"{stem}.json"
+
+
+def _file_sha256(path: Path, out: dict) -> None:
+    try:
+        with open(path, "rb") as f:
+            out["sha256"] = hashlib.file_digest(f, "sha256").hexdigest()
+    except OSError as exc:
+        out["error"] = exc
+
+
+@contextlib.contextmanager
+def _quiet_mujoco(said: list[str]):
+    """Collect MuJoCo's warnings in ``said`` instead of printing them and writing
+    MUJOCO_LOG.TXT into the cwd (a student's folder): about a corrupt cache file they are
+    only a debug line."""
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(said.append)
+    try:
+        yield said
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+def _read_entry(folder: Path, key: dict) -> mujoco.MjModel | None:
+    """The cached model when its entry is complete and matches ``key``; reads only.
+
+    The .mjb is hashed in a thread while MuJoCo loads it (both release the GIL: ~0.04 s
+    instead of ~0.07 s); the model is used only when the hash matches the sidecar's. A
+    truncated file never reaches MuJoCo (size check first); MuJoCo's loader validates sizes
+    and indices itself, so a corrupt file of the right size is an exception, not a crash.
+    """
+    mjb, side = _entry_paths(folder, key)
+    try:
+        meta = json.loads(side.read_text(encoding="utf-8"))
+        if not isinstance(meta, dict) or meta.get("key") != key:
+            _log.debug("model cache: %s has another key; rebuilding", side.name)
+            return None
+        if mjb.stat().st_size != meta.get("size"):
+            _log.debug("model cache: %s is truncated; rebuilding", mjb.name)
+            return None
+    except (FileNotFoundError, NotADirectoryError):  # a miss (or no folder): nothing to say
+        return None
+    except (OSError, ValueError) as exc:  # unreadable folder, corrupt sidecar
+        _log.debug("model cache: cannot read %s (%s); compiling", side.name, exc)
+        return None
+    digest: dict = {}
+    hasher = threading.Thread(target=_file_sha256, args=(mjb, digest), daemon=True)
+    hasher.start()
+    said: list[str] = []
+    try:
+        with _quiet_mujoco(said):
+            m = mujoco.MjModel.from_binary_path(str(mjb))
+    except Exception as exc:  # noqa: BLE001 - any failure is a corrupt entry
+        m = None
+        _log.debug("model cache: mujoco cannot load %s (%s %s); rebuilding", mjb.name, exc, said)
+    finally:
+        hasher.join()   # no thread outlives the call (a warm parent forks after this)
+    if m is not None and digest.get("sha256") != meta.get("sha256"):
+        _log.debug("model cache: %s is corrupt (sha256 differs); rebuilding", mjb.name)
+        return None
+    return m
+
+
+def _write_entry(folder: Path, key: dict, m: mujoco.MjModel) -> None:
+    """Store ``m`` atomically (temp file + os.replace); silently nothing if not writable."""
+    mjb, side = _entry_paths(folder, key)
+    tmps: list[str] = []
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        buf = np.empty(mujoco.mj_sizeModel(m), dtype=np.uint8)
+        with _quiet_mujoco([]):
+            mujoco.mj_saveModel(m, None, buf)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".mjb")
+        tmps.append(tmp)
+        os.chmod(tmp, 0o644)   # mkstemp's 0600 would hide the entry from a sandbox's other uid
+        with os.fdopen(fd, "wb") as f:
+            f.write(memoryview(buf))
+        if os.stat(tmp).st_size != buf.size:
+            raise OSError(f"short write ({os.stat(tmp).st_size} of {buf.size} bytes)")
+        meta = {"key": key, "size": int(buf.size), "sha256": hashlib.sha256(memoryview(buf)).hexdigest()}
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".json")
+        tmps.append(tmp)
+        os.chmod(tmp, 0o644)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(meta, f, indent=1, sort_keys=True)
+        # The .mjb first: a reader that sees the new sidecar also sees its (complete) file.
+        os.replace(tmps[0], mjb)
+        os.replace(tmps[1], side)
+        tmps.clear()
+    except Exception as exc:  # noqa: BLE001 - read-only or full folder: the model is still right
+        _log.debug("model cache: not writing %s (%s)", mjb.name, exc)
+        return
+    finally:
+        for t in tmps:
+            with contextlib.suppress(OSError):
+                os.unlink(t)
+    try:
+        _evict(folder, scene_key=key)
+    except Exception as exc:  # noqa: BLE001 - a cache too large is no reason to fail a load
+        _log.debug("model cache: eviction failed (%s)", exc)
+
+
+def _evict(folder: Path, scene_key: dict) -> None:
+    """Delete all but the ``CACHE_MAX_EXTRA`` newest entries that are not the nominal or the
+    manifest's payload variant (the one just written is the newest), and the temp files of
+    writers that died."""
+    pinned = set()
+    for mass in (0.0, manifest.lab().payload_mass):
+        pinned.add(_entry_paths(folder, {**scene_key, "variant": _variant(mass)})[1].name)
+    now = time.time()
+    extra = []
+    for p in folder.iterdir():
+        try:
+            orphan = p.suffix == ".mjb" and not p.with_suffix(".json").exists()
+            if p.name.startswith(".tmp-") or orphan:   # a writer died (or is still writing)
+                if now - p.stat().st_mtime > 600:
+                    p.unlink()
+            elif p.name.startswith("panda-") and p.suffix == ".json" and p.name not in pinned:
+                extra.append((p.stat().st_mtime_ns, p))
+        except OSError:  # another process evicted it first
+            continue
+    extra.sort(reverse=True)
+    for _, side in extra[CACHE_MAX_EXTRA:]:
+        for p in (side, side.with_suffix(".mjb")):   # the sidecar first: no entry is half-valid
+            with contextlib.suppress(OSError):
+                p.unlink()
+
+
+def _build(scene: Path, payload_mass: float) -> mujoco.MjModel:
+    """Compile the variant from XML (what the cache stores)."""
+    if payload_mass == 0.0:
+        return mujoco.MjModel.from_xml_path(str(scene))
+    v = _variant(payload_mass)
+    spec = mujoco.MjSpec.from_file(str(scene))
+    body = spec.body(v["parent"]).add_body(name=v["name"], pos=[0.0, 0.0, v["offset"]])
     body.add_geom(
-        name="payload",
-        type=mujoco.mjtGeom.mjGEOM_SPHERE,
-        size=[lab.payload_radius, 0.0, 0.0],
-        mass=payload_mass,
-        contype=0,
-        conaffinity=0,
-        rgba=[0.9, 0.3, 0.1, 1.0],
+        name=v["name"],
+        type=getattr(mujoco.mjtGeom, f"mjGEOM_{v['type'].upper()}"),
+        size=[v["radius"], 0.0, 0.0],
+        mass=v["mass"],
+        contype=v["contype"],
+        conaffinity=v["conaffinity"],
+        rgba=v["rgba"],
     )
     return spec.compile()
 
 
+def _load_or_build(scene: Path, payload_mass: float, folder: Path | None) -> mujoco.MjModel:
+    """From the cache in ``folder`` when valid; else compiled, and stored when possible."""
+    if folder is None:
+        return _build(scene, payload_mass)
+    key = cache_key(scene, payload_mass)
+    m = _read_entry(folder, key)
+    if m is None:
+        m = _build(scene, payload_mass)
+        _write_entry(folder, key, m)
+    return m
+
+
+@functools.cache
+def _compiled(path: str, payload_mass: float) -> mujoco.MjModel:
+    return _load_or_build(Path(path), payload_mass, cache_dir())
+
+
 def load_model(*, payload_mass: float = 0.0, actuation: bool = False) -> mujoco.MjModel:
     """A fresh copy of the Panda scene model.
+
+    Compiled once per process; across processes from the compiled-model cache
+    (:func:`cache_dir`) when a valid entry exists, bit-identical to compiling the XML.
 
     Args:
         payload_mass: kg of a collision-free sphere ``payload_offset`` m along the hand's
