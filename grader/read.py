@@ -27,6 +27,10 @@ MAX_CELL_CODE = 256 * 1024            # characters in one code cell
 MAX_TOTAL_CODE = 2 * 1024 * 1024      # characters of code in the whole notebook
 
 
+MAX_SYNTAX_DEPTH = 200                # a code cell's syntax tree (honest cells: < 30); the
+                                      # grader's own scans of the code recurse over it
+
+
 class NotebookError(ValueError):
     """The file is not a gradable notebook; the message says what to do."""
 
@@ -80,6 +84,30 @@ def json_depth(text: str, limit: int = MAX_DEPTH) -> int:
                     return best
         elif ch in "]}":
             depth -= 1
+    return best
+
+
+def syntax_depth(src: str) -> int:
+    """Depth of the cell's syntax tree (iteratively); a cell Python cannot even parse for its
+    nesting counts as too deep, one with a syntax error (or magics) as 0 (the kernel says)."""
+    import ast
+
+    from .sandbox import scan
+
+    try:
+        tree = ast.parse(scan._strip_magics(src))
+    except (SyntaxError, ValueError):
+        return 0
+    except (RecursionError, MemoryError):
+        return MAX_SYNTAX_DEPTH + 1
+    best, stack = 0, [(tree, 1)]
+    while stack:
+        node, d = stack.pop()
+        if d > best:
+            best = d
+            if best > MAX_SYNTAX_DEPTH:
+                return best
+        stack.extend((c, d + 1) for c in ast.iter_child_nodes(node))
     return best
 
 
@@ -139,6 +167,9 @@ def parse(raw: bytes, name: str) -> tuple[nbformat.NotebookNode, str]:
             total += len(src)
             if total > MAX_TOTAL_CODE:
                 raise NotebookError(f"{name}: over {MAX_TOTAL_CODE} characters of code in all")
+            if syntax_depth(src) > MAX_SYNTAX_DEPTH:
+                raise NotebookError(f"{name}: code cell {i + 1} nests its code deeper than "
+                                    f"{MAX_SYNTAX_DEPTH} levels — not an exercise solution")
             cells.append(nbformat.v4.new_code_cell(src, metadata=meta))
         elif ctype == "markdown":
             cells.append(nbformat.v4.new_markdown_cell(src, metadata=meta))

@@ -306,7 +306,34 @@ class _Runner:
             self.evidence.sandbox = "; ".join(st.get("steps", []))
         else:
             self.evidence.sandbox = "OFF (--no-sandbox): the kernel ran unconfined"
+        self._watch_iopub()
         self.alive = True
+
+    def _watch_iopub(self) -> None:
+        """A message over the cap makes zmq cut the IOPub connection for good (nothing after it
+        would arrive): watch for that, so the cell is told why and the run goes on."""
+        self._iopub_monitor = None
+        try:
+            self._iopub_monitor = self.client.kc.iopub_channel.socket.get_monitor_socket(
+                zmq.EVENT_DISCONNECTED)
+        except Exception:
+            pass
+
+    async def _iopub_cut(self) -> bool:
+        mon = getattr(self, "_iopub_monitor", None)
+        if mon is None:
+            return False
+        try:
+            if not await mon.poll(0):
+                return False
+            await mon.recv_multipart()
+        except Exception:
+            return False
+        await asyncio.sleep(0.5)       # a kernel that exits also disconnects: is it still alive?
+        try:
+            return self.km is not None and bool(await self.km.is_alive())
+        except Exception:
+            return False
 
     async def _kill_km(self, km: _Manager) -> None:
         try:
@@ -325,6 +352,7 @@ class _Runner:
                 kc.stop_channels()
                 kc.context.destroy(linger=0)
                 self.client.kc = None
+                self._iopub_monitor = None
         except Exception:
             pass
         await self._kill_km(self.km)
@@ -350,12 +378,15 @@ class _Runner:
         record = data[ev.MIME]
         if not isinstance(record, dict):
             return
-        self.record_bytes += len(json.dumps(record))
-        if self.record_bytes > ev.MAX_RECORD_BYTES:
-            self.evidence.channel_problems.append(
-                f"the kernel sent more than {ev.MAX_RECORD_BYTES >> 20} MB of records; the rest were ignored")
-            return
         kind = record.get("kind")
+        if cell_index != self.probe_cell:   # the notebook's own records; the probe's are not
+            self.record_bytes += len(json.dumps(record))   # crowded out by them
+            if self.record_bytes > ev.MAX_RECORD_BYTES:
+                problem = (f"the kernel sent more than {ev.MAX_RECORD_BYTES >> 20} MB of records; "
+                           f"the rest were ignored")
+                if problem not in self.evidence.channel_problems:
+                    self.evidence.channel_problems.append(problem)
+                return
         if kind == "probe" and cell_index == self.probe_cell:
             check = record.get("check")
             if check in self.cases and check not in self._probed:
@@ -419,7 +450,17 @@ class _Runner:
         budget = self.limits.work_mb * 1024 * 1024
         while True:
             await asyncio.sleep(0.25)
-            used = ev.folder_bytes(self.layout.work) + ev.folder_bytes(self.layout.state)
+            if await self._iopub_cut():
+                self.killed_for = (f"the kernel sent a message over {ev.MAX_MESSAGE_BYTES >> 20} MB "
+                                   f"(an output or an evidence record): its channel to the grader "
+                                   f"was cut, so the kernel was stopped")
+                if self.km is not None:
+                    try:
+                        await self.km.shutdown_kernel(now=True)
+                    except Exception:
+                        pass
+                return
+            used = sum(ev.folder_bytes(p) for p in (self.layout.work, self.layout.state, self.layout.ipc))
             if used > budget:
                 self.killed_for = (f"the submission wrote {used / 1e6:.0f} MB into its folder "
                                    f"(limit {self.limits.work_mb} MB)")
@@ -428,7 +469,23 @@ class _Runner:
                         await self.km.shutdown_kernel(now=True)
                     except Exception:
                         pass
+                self._free_folders()   # else every replay is over the budget at once
                 return
+
+    def _free_folders(self) -> None:
+        """Remove the files the run wrote (the replay writes its own again); keep the
+        notebook, matplotlib's font cache and the folders (owned by the kernel's uid)."""
+        keep = {p for p in self.layout.work.glob("*.ipynb")} | set((self.layout.state / "mpl").glob("fontlist-*.json"))
+        keep |= set(self.layout.ipc.glob("kernel-*.json"))
+        for top in (self.layout.work, self.layout.state, self.layout.ipc):
+            for dirpath, _dirs, files in os.walk(top):
+                for name in files:
+                    p = Path(dirpath) / name
+                    if p not in keep:
+                        try:
+                            p.unlink()
+                        except OSError:
+                            pass
 
     async def ping(self, timeout: float) -> bool:
         """Is the kernel answering again (after an interrupt)?"""
@@ -523,9 +580,26 @@ class _Runner:
             usable = await self.replay(code[:pos])
         t2 = time.perf_counter()
         self.evidence.timings["cells"] = t2 - t1
+        self._sample_memory()
         await self._probe(code, usable)
         self.evidence.timings["probes"] = time.perf_counter() - t2
         self.evidence.restarts = self.restarts
+
+    def _sample_memory(self) -> None:
+        """The kernel's own memory (USS: pages not shared with the warm parent), in MB."""
+        if os.geteuid() != 0 or not self.use_sandbox:
+            return
+        try:
+            import psutil
+
+            for p in psutil.process_iter(["uids"]):
+                if p.info["uids"] and p.info["uids"].real == self.layout.uid:
+                    info = p.memory_full_info()
+                    self.evidence.timings["kernel_uss_mb"] = info.uss / 1e6
+                    self.evidence.timings["kernel_rss_mb"] = info.rss / 1e6
+                    return
+        except Exception:  # a measurement, never a reason to fail
+            pass
 
     async def _probe(self, code: list[int], usable: bool) -> None:
         """One probe cell for all checks; after a hang or a crash, the rest in a fresh kernel."""

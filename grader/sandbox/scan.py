@@ -32,7 +32,9 @@ def scan_reference_use(sources: list[tuple[int, str]]) -> list[dict]:
     import ast
     import re
 
-    path_re = re.compile(r"grader[/\\]reference(\.py)?")
+    # the reference's file, also by pieces (os.path.join(repo, "grader", "reference.py")), and
+    # the course solutions (the reference implementation as notebooks)
+    path_re = re.compile(r"grader[/\\]reference(\.py)?|^reference\.py$|solutions[/\\][^/\\]*\.ipynb|^solutions/?$")
     quiet_calls = {"print", "display", "Markdown", "HTML", "warn"}
 
     def is_ref(mod, names=()) -> bool:
@@ -202,9 +204,23 @@ def copied_reference(sources: list[tuple[int, str]]) -> list[dict]:
             tree = ast.parse(_strip_magics(src))
         except (SyntaxError, ValueError):
             continue
+        # code pasted as a string (for exec) is code too: parse long string constants
+        trees = [(tree, None)]
         for node in ast.walk(tree):
-            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and _size(node) >= MIN_COPY_NODES:
-                ref = prints.get(_fingerprint(node))
-                if ref:
-                    hits.append({"cell": idx, "line": node.lineno, "function": node.name, "reference": ref})
+            if isinstance(node, ast.Constant) and isinstance(node.value, (str, bytes)) and \
+                    len(node.value) >= 200 and len(trees) < 64:
+                try:
+                    trees.append((ast.parse(node.value), node.lineno))
+                except (SyntaxError, ValueError, RecursionError, MemoryError):
+                    pass
+        for t, string_line in trees:
+            for node in ast.walk(t):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and _size(node) >= MIN_COPY_NODES:
+                    try:
+                        ref = prints.get(_fingerprint(node))
+                    except RecursionError:   # too deep to fingerprint: not the reference's
+                        continue
+                    if ref:
+                        hits.append({"cell": idx, "line": string_line or node.lineno,
+                                     "function": node.name, "reference": ref})
     return hits
