@@ -43,6 +43,7 @@ import numpy as np
 from .checks.base import ArtifactCheck, Assignment, FunctionCheck, Result, Verdict
 
 MAX_PNG_BYTES = 50 * 1024 * 1024
+MAX_PIXELS = 16_000_000  # a lab figure is ~2 Mpx; decoding costs ~5 bytes a pixel
 BLANK_STD = 1.0          # grey levels (0–255): below this the image is one flat colour
 
 
@@ -219,10 +220,11 @@ def _figure(chk: ArtifactCheck, ctx: Context) -> Verdict:
         with Image.open(io.BytesIO(f.data)) as im:
             if im.format != "PNG":
                 return Verdict(False, f"{rel} is not a PNG (it decodes as {im.format})")
-            if im.width * im.height > 40_000_000:
+            if im.width * im.height > MAX_PIXELS:
                 return Verdict(False, f"{rel} is {im.width}×{im.height} pixels — not a plausible figure")
             im.load()
-            grey = np.asarray(im.convert("L"), dtype=float)
+            # one byte per pixel, every 4th row and column: enough to tell a blank image
+            grey = np.asarray(im.convert("L"))[::4, ::4].astype(np.float32)
     except Exception as exc:
         return Verdict(False, f"{rel} does not decode as an image ({type(exc).__name__}: {exc})")
     if grey.size == 0 or float(grey.std()) < BLANK_STD:

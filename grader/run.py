@@ -460,6 +460,16 @@ class _Runner:
                     except Exception:
                         pass
                 return
+            rss = self._kernel_memory()
+            if rss > self.limits.memory_mb * 1024 * 1024:
+                self.killed_for = (f"the kernel's processes used {rss / 1e6:.0f} MB of memory together "
+                                   f"(limit {self.limits.memory_mb} MB)")
+                if self.km is not None:
+                    try:
+                        await self.km.shutdown_kernel(now=True)
+                    except Exception:
+                        pass
+                return
             used = sum(ev.folder_bytes(p) for p in (self.layout.work, self.layout.state, self.layout.ipc))
             if used > budget:
                 self.killed_for = (f"the submission wrote {used / 1e6:.0f} MB into its folder "
@@ -584,6 +594,23 @@ class _Runner:
         await self._probe(code, usable)
         self.evidence.timings["probes"] = time.perf_counter() - t2
         self.evidence.restarts = self.restarts
+
+    def _kernel_memory(self) -> int:
+        """Resident bytes of all the kernel's processes together (root launches: they are the
+        processes of its uid, which owns nothing else). RLIMIT_AS bounds each process; this
+        bounds them all, so a fork of many large processes cannot press on the machine."""
+        if os.geteuid() != 0 or not self.use_sandbox:
+            return 0
+        try:
+            import psutil
+
+            total = 0
+            for p in psutil.process_iter(["uids", "memory_info"]):
+                if p.info["uids"] and p.info["uids"].real == self.layout.uid and p.info["memory_info"]:
+                    total += p.info["memory_info"].rss
+            return total
+        except Exception:
+            return 0
 
     def _sample_memory(self) -> None:
         """The kernel's own memory (USS: pages not shared with the warm parent), in MB."""

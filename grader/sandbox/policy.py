@@ -123,6 +123,9 @@ def kernel_env(layout: Layout, *, git_sha: str | None) -> dict[str, str]:
         "IPYTHONDIR": str(layout.state / "ipython"),
         "PYTHONDONTWRITEBYTECODE": "1",
         "PYDEVD_DISABLE_FILE_VALIDATION": "1",
+        "OPENBLAS_NUM_THREADS": "1",   # threads count against RLIMIT_NPROC; 9×9 algebra needs none
+        "OMP_NUM_THREADS": "1",
+        "MKL_NUM_THREADS": "1",
         "DAY4_GRADING": "1",
         "DAY4_OUTPUT_DIR": str(layout.work),
         "DAY4_MANIFEST": str(manifest.manifest_path()),
