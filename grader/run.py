@@ -47,6 +47,10 @@ from .sandbox import policy
 
 KERNEL_ARGS = ["--HistoryManager.enabled=False", "--InteractiveShell.colors=nocolor"]
 WORK_FILES = {"figures": (".png",), "metrics": (".csv",)}   # what the judge may read back
+# Experiment cells no graded function, figure or metrics row depends on (the course marks
+# them; tests/test_notebook_contract.py proves the independence): not run while grading.
+# A student who tags a cell only skips their own code — every verdict is recomputed anyway.
+SKIP_TAG = "skip-when-graded"
 
 
 @dataclass
@@ -565,7 +569,8 @@ class _Runner:
         t1 = time.perf_counter()
         self.evidence.timings["kernel_start"] = t1 - t0
         code = [i for i, c in enumerate(self.nb.cells)
-                if c.get("cell_type") == "code" and str(c.get("source", "")).strip()]
+                if c.get("cell_type") == "code" and str(c.get("source", "")).strip()
+                and SKIP_TAG not in (c.get("metadata", {}).get("tags") or [])]
         usable = True
         for pos, idx in enumerate(code):
             if not usable:

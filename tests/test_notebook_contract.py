@@ -284,3 +284,53 @@ def test_predict_then_run(name):
         assert i + 1 < len(cells) and cells[i + 1].cell_type == "code", f"{name}: cell {i}"
         assert "nbval-check-output" in cells[i + 1].metadata.get("tags", []), \
             f"{name}: the measurement after the Predict prompt in cell {i} is not nbval-checked"
+
+
+def _names(src: str) -> tuple[set[str], set[str]]:
+    """(names a cell binds at any level, names it reads) — comprehension variables excluded."""
+    import ast
+
+    tree = ast.parse(src)
+    local = {n.id for c in ast.walk(tree) if isinstance(c, (ast.ListComp, ast.SetComp, ast.DictComp,
+                                                             ast.GeneratorExp))
+             for g in c.generators for n in ast.walk(g.target) if isinstance(n, ast.Name)}
+    stores, loads = set(), set()
+    for n in ast.walk(tree):
+        if isinstance(n, ast.Name):
+            (stores if isinstance(n.ctx, ast.Store) else loads).add(n.id)
+        elif isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            stores.add(n.name)
+        elif isinstance(n, ast.alias):
+            stores.add((n.asname or n.name).split(".")[0])
+    return stores, loads - local
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_cells_skipped_while_grading_feed_nothing_graded(name):
+    """`skip-when-graded` cells (experiments) are not run by the grader: no exercise, self-check,
+    figure or metrics cell may be one, and no cell the grader runs may read a name whose last
+    definition before it is in a skipped cell."""
+    from grader.run import SKIP_TAG
+
+    last: dict[str, int] = {}
+    skipped = set()
+    for i, c in enumerate(_code(_nb(name))):
+        tags = c.metadata.get("tags", [])
+        stores, loads = _names(c.source)
+        if SKIP_TAG in tags:
+            skipped.add(i)
+            assert not ({"exercise", "selfcheck"} & set(tags)), f"{name}: cell {i} is graded"
+            assert "savefig" not in c.source and "log_row" not in c.source, \
+                f"{name}: cell {i} writes the figure or metrics but is skipped while grading"
+        else:
+            leaks = sorted(x for x in loads if last.get(x) in skipped)
+            assert not leaks, f"{name}: cell {i} reads {leaks}, last set in a skipped cell"
+        for x in stores:
+            last[x] = i
+
+
+def test_the_lab_skips_its_experiments_while_grading():
+    from grader.run import SKIP_TAG
+
+    tagged = [c for c in _code(_nb("03_gravity_comp_lab")) if SKIP_TAG in c.metadata.get("tags", [])]
+    assert len(tagged) >= 5
