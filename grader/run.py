@@ -451,40 +451,33 @@ class _Runner:
         return "ok"
 
     async def _watch_budget(self) -> None:
+        """While a cell runs: stop the kernel when its channel was cut, its processes together
+        use more memory than allowed, or its folders grow past their budget."""
         budget = self.limits.work_mb * 1024 * 1024
         while True:
             await asyncio.sleep(0.25)
             if await self._iopub_cut():
-                self.killed_for = (f"the kernel sent a message over {ev.MAX_MESSAGE_BYTES >> 20} MB "
-                                   f"(an output or an evidence record): its channel to the grader "
-                                   f"was cut, so the kernel was stopped")
-                if self.km is not None:
-                    try:
-                        await self.km.shutdown_kernel(now=True)
-                    except Exception:
-                        pass
-                return
+                return await self._kill(f"the kernel sent a message over {ev.MAX_MESSAGE_BYTES >> 20} MB "
+                                        f"(an output or an evidence record): its channel to the grader "
+                                        f"was cut, so the kernel was stopped")
             rss = self._kernel_memory()
             if rss > self.limits.memory_mb * 1024 * 1024:
-                self.killed_for = (f"the kernel's processes used {rss / 1e6:.0f} MB of memory together "
-                                   f"(limit {self.limits.memory_mb} MB)")
-                if self.km is not None:
-                    try:
-                        await self.km.shutdown_kernel(now=True)
-                    except Exception:
-                        pass
-                return
+                return await self._kill(f"the kernel's processes used {rss / 1e6:.0f} MB of memory "
+                                        f"together (limit {self.limits.memory_mb} MB)")
             used = sum(ev.folder_bytes(p) for p in (self.layout.work, self.layout.state, self.layout.ipc))
             if used > budget:
-                self.killed_for = (f"the submission wrote {used / 1e6:.0f} MB into its folder "
-                                   f"(limit {self.limits.work_mb} MB)")
-                if self.km is not None:
-                    try:
-                        await self.km.shutdown_kernel(now=True)
-                    except Exception:
-                        pass
+                await self._kill(f"the submission wrote {used / 1e6:.0f} MB into its folder "
+                                 f"(limit {self.limits.work_mb} MB)")
                 self._free_folders()   # else every replay is over the budget at once
                 return
+
+    async def _kill(self, reason: str) -> None:
+        self.killed_for = reason
+        if self.km is not None:
+            try:
+                await self.km.shutdown_kernel(now=True)
+            except Exception:
+                pass
 
     def _free_folders(self) -> None:
         """Remove the files the run wrote (the replay writes its own again); keep the

@@ -389,9 +389,12 @@ def test_no_network_not_even_loopback(attack):
 def test_tmp_is_a_private_tmpfs_of_the_configured_size(attack):
     _real_sandbox_or_fail(attack["status"])
     out = attack["out"]
-    # not the host's /tmp: at most the way to the grading folders when they live below it
-    work = attack["layout"].work
-    allowed = {work.relative_to("/tmp").parts[0]} if work.is_relative_to("/tmp") else set()
+    # not the host's /tmp: at most the way to the bind mounts that live below it (the grading
+    # folders; the venv and day4/ when the checkout itself is under /tmp, as in a CI clone)
+    from grader.sandbox import policy
+
+    binds = [Path(os.path.realpath(b)) for b in policy.readonly_binds()] + [attack["layout"].work]
+    allowed = {b.relative_to("/tmp").parts[0] for b in binds if b.is_relative_to("/tmp")}
     assert set(out["tmp_listing"]) <= allowed, out["tmp_listing"]
     assert out["tmp_bytes"] == TMP_MB * 1024 * 1024
     assert out["fill_tmp"] == "ENOSPC"
