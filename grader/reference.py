@@ -5,7 +5,7 @@ Inside a grading kernel this module is not importable (see ``grader.sandbox``).
 
 Conventions: ``q``, ``qd``, ``qdd`` are full generalized vectors (nq = nv = 9 on the
 Panda: 7 arm hinges, 2 finger slides) unless a name says ``arm``; torques in N·m (N on
-the finger slides), angles in rad, time in s. MuJoCo 4 semantics (FINDINGS):
+the finger slides), angles in rad, time in s. MuJoCo 4 semantics (docs/course-text-vs-mujoco.md):
 ``mj_rne`` excludes armature, ``mj_fullM`` includes it; joint damping is a passive
 force, in neither.
 """
@@ -67,7 +67,7 @@ def mass_matrix(m: mujoco.MjModel, q) -> np.ndarray:
 def inverse_dynamics(m: mujoco.MjModel, q, qd, qdd) -> np.ndarray:
     """τ = M(q) q̈ + C(q, q̇) q̇ + g(q), armature included, damping excluded, (nv,).
 
-    Identity (FINDINGS): ``M q̈ + qfrc_bias − mj_rne(flg_acc=1) = armature ⊙ q̈``.
+    Identity (measured; tests/test_reference.py): ``M q̈ + qfrc_bias − mj_rne(flg_acc=1) = armature ⊙ q̈``.
     """
     return mass_matrix(m, q) @ np.asarray(qdd, float) + bias(m, q, qd)
 
@@ -249,7 +249,7 @@ def computed_torque(m, d, q_des, qd_des, qdd_des, kp, kd, damping_comp: bool = T
 
     e = q_des − q. Needs d's position and velocity stages at the current state (after
     ``mj_step1``). Joint damping is a passive force MuJoCo adds on its own; without
-    cancelling it, computed torque is barely better than PD + gravity comp (FINDINGS).
+    cancelling it, computed torque is barely better than PD + gravity comp (docs/course-text-vs-mujoco.md).
     """
     dof = len(q_des)
     M = np.zeros((m.nv, m.nv))

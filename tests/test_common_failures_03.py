@@ -18,7 +18,7 @@ def exact():
 
 def test_servos_left_on_give_no_improvement(exact):
     servos = R.compare(actuation=True)
-    # FINDINGS: the seed verbatim prints "Improvement: 1.0x" (0.2066 vs 0.2093 rad, all 7 joints)
+    # Measured: the seed verbatim prints "Improvement: 1.0x" (0.2066 vs 0.2093 rad, all 7 joints)
     assert 0.8 < servos.improvement < 1.2
     assert exact.improvement > 1e3          # the fix: servos off
 

@@ -25,7 +25,7 @@ def test_without_damping_comp_ct_is_only_a_few_times_better(runs):
     T, bar = settle(), manifest.thresholds()["ct_improvement_min"]
     seed_law = R.run_tracking("ct", damping_comp=False)
     pdg = runs["pdg"].rms(T)
-    assert pdg / seed_law.rms(T) < 3.0            # FINDINGS: 0.0146 / 0.0080 ≈ 1.8×
+    assert pdg / seed_law.rms(T) < 3.0            # measured: 0.0146 / 0.0080 ≈ 1.8×
     assert pdg / runs["ct"].rms(T) > bar          # the fix: ≈ 87×
 
 

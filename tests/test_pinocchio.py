@@ -1,5 +1,5 @@
 """Independent ground truth: Pinocchio, built from the MjModel's own tree and inertials,
-against the reference physics (FINDINGS: agreement ~1e-13 for g, M + armature, RNEA).
+against the reference physics (measured: agreement ~1e-13 for g, M + armature, RNEA).
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from day4 import harness, model  # noqa: E402
 from day4 import pinocchio_model as P  # noqa: E402
 from grader import reference as R  # noqa: E402
 
-TOL = 1e-9          # FINDINGS measured ~1e-13; the margin is for other BLAS/CPUs
+TOL = 1e-9          # measured ~1e-13; the margin is for other BLAS/CPUs
 N_CONFIGS = 12
 
 
