@@ -177,6 +177,8 @@ def run_forked(argv: list[str], env: dict[str, str]) -> None:
 
     os.environ.clear()
     os.environ.update(env)
+    for name in [n for n in sys.modules if n == "grader" or n.startswith("grader.")]:
+        del sys.modules[name]   # the warm parent's sandbox code: nothing the notebook needs
     random.seed()
     try:
         import numpy as np
