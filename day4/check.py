@@ -38,6 +38,10 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+from . import skip_slow_uri_syntax
+
+skip_slow_uri_syntax()   # before nbclient loads nbformat
+
 CATALOG = Path(__file__).resolve().parent / "assignments.json"
 PUBLIC_ONLY = "public cases only"
 SKIP_DIRS = {"figures", "metrics", "__pycache__", ".ipynb_checkpoints"}

@@ -4,17 +4,14 @@ Runs inside the student's (and the grading) kernel; never imports ``grader.refer
 """
 from __future__ import annotations
 
-import functools
-
 import mujoco
 import numpy as np
 
 from . import model as _model
 
 
-@functools.cache
 def _shared(payload_mass: float, actuation: bool) -> mujoco.MjModel:
-    return _model.load_model(payload_mass=payload_mass, actuation=actuation)
+    return _model.shared_model(payload_mass=payload_mass, actuation=actuation)
 
 
 def fresh_model(payload_mass: float = 0.0, actuation: bool = False) -> mujoco.MjModel:
@@ -22,6 +19,11 @@ def fresh_model(payload_mass: float = 0.0, actuation: bool = False) -> mujoco.Mj
     import copy
 
     return copy.copy(_shared(float(payload_mass), bool(actuation)))
+
+
+def shared_model(payload_mass: float = 0.0, actuation: bool = False) -> mujoco.MjModel:
+    """The process's read-only Panda (no copy): for code that never changes the model."""
+    return _shared(float(payload_mass), bool(actuation))
 
 
 def unforwarded_data(m: mujoco.MjModel, q, qd=None, seed: int = 7) -> mujoco.MjData:

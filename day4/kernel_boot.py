@@ -159,10 +159,39 @@ def install_hooks() -> None:
         sys.meta_path.insert(0, _PostImport(pending))
 
 
+def keep_freed_memory() -> bool:
+    """Let glibc's malloc reuse freed memory instead of unmapping it (True when it could).
+
+    A copy of the Panda model (``model.load_model``, ~40 MB) otherwise lands in fresh
+    ``mmap`` pages every time, and faulting them in is two thirds of its ~15 ms; a lab run
+    copies two models per simulation. With ``mmap`` off and a high trim threshold the freed
+    block is reused (~5 ms). The kernel's peak memory is unchanged; it just keeps it.
+    """
+    import ctypes
+
+    M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4   # <malloc.h>
+    try:
+        libc = ctypes.CDLL(None)
+        return bool(libc.mallopt(M_MMAP_MAX, 0)) and bool(libc.mallopt(M_TRIM_THRESHOLD, 1 << 30))
+    except (OSError, AttributeError):   # not glibc: nothing to tune
+        return False
+
+
+def release_free_memory() -> None:
+    """Return the heap's free pages to the system (``malloc_trim``; glibc only)."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 def main(argv: list[str]) -> None:
     """A cold start: hooks, then ipykernel_launcher as ``python -m`` would run it."""
     import runpy
 
+    keep_freed_memory()
     install_hooks()
     sys.argv = ["ipykernel_launcher", *argv]
     if sys.path and sys.path[0] in ("", os.getcwd()):

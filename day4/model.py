@@ -358,9 +358,18 @@ def _load_or_build(scene: Path, payload_mass: float, folder: Path | None) -> muj
     return m
 
 
-@functools.lru_cache(maxsize=6)   # a grader sees a new random payload per submission: bounded
-def _compiled(path: str, payload_mass: float) -> mujoco.MjModel:
-    return _load_or_build(Path(path), payload_mass, cache_dir())
+_ACTUATION = int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)
+
+
+# Bounded (each entry ~40 MB): the nominal model, the manifest's payload and the grader's
+# hidden payload grid fit; kept with the servos disabled, as nearly every caller wants it.
+@functools.lru_cache(maxsize=8)
+def _compiled(path: str, payload_mass: float) -> tuple[mujoco.MjModel, int]:
+    """(the variant with actuation disabled, the model's own disableflags)."""
+    m = _load_or_build(Path(path), payload_mass, cache_dir())
+    own = int(m.opt.disableflags)
+    m.opt.disableflags = own | _ACTUATION
+    return m, own
 
 
 def load_model(*, payload_mass: float = 0.0, actuation: bool = False) -> mujoco.MjModel:
@@ -383,10 +392,34 @@ def load_model(*, payload_mass: float = 0.0, actuation: bool = False) -> mujoco.
     """
     info = find_scene()
     check_drift(info)
-    m = copy.copy(_compiled(str(info.path), float(payload_mass)))
-    if not actuation:
-        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_ACTUATION
+    base, own = _compiled(str(info.path), float(payload_mass))
+    m = copy.copy(base)
+    if actuation:
+        m.opt.disableflags = own
     return m
+
+
+@functools.lru_cache(maxsize=2)
+def _shared_actuated(path: str, payload_mass: float) -> mujoco.MjModel:
+    base, own = _compiled(path, payload_mass)
+    m = copy.copy(base)
+    m.opt.disableflags = own
+    return m
+
+
+def shared_model(*, payload_mass: float = 0.0, actuation: bool = False) -> mujoco.MjModel:
+    """What :func:`load_model` returns, without the copy: the same object on every call.
+
+    For code that only reads the model (the grader's reference, setting up inputs): a copy
+    of the Panda is ~40 MB (its visual meshes) and takes ~15 ms, about a fifth of a
+    2 500-step simulation. Never change it; take :func:`load_model` to change options or
+    masses.
+    """
+    info = find_scene()
+    check_drift(info)
+    if actuation:
+        return _shared_actuated(str(info.path), float(payload_mass))
+    return _compiled(str(info.path), float(payload_mass))[0]
 
 
 def load(**kwargs) -> tuple[mujoco.MjModel, mujoco.MjData]:

@@ -6,3 +6,7 @@ Instructor side only. Notebooks import the course runtime ``day4``; a grading ke
 from __future__ import annotations
 
 __version__ = "1.1.0"
+
+import day4 as _day4
+
+_day4.skip_slow_uri_syntax()   # before nbformat (nbclient) loads: 0.75 s per grading process

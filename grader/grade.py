@@ -257,6 +257,10 @@ def _grade(path: Path, report: SubmissionReport, opts: Options) -> None:
     refs = plan.start_references(assignment, module, cases)
     fchecks = [c for c in assignment.checks if isinstance(c, FunctionCheck)]
 
+    # The submission's own code, before the run appends the probe cell (whose one-line source
+    # holds every case as JSON: ~1 MB that the scans would parse as Python).
+    code, defined = code_sources(nb), defined_functions(nb)
+
     # 3. run
     layout = policy.Layout(Path(tempfile.mkdtemp(prefix="day4-grade-")))
     try:
@@ -277,7 +281,7 @@ def _grade(path: Path, report: SubmissionReport, opts: Options) -> None:
 
         # 4. judge
         report.checks = judge.judge(assignment, module, cases, expected, recomputed, evidence,
-                                    code_sources(nb), defined_functions(nb), git_dir, layout.work)
+                                    code, defined, git_dir, layout.work)
         for c in report.checks:
             if c.id == "integrity":
                 report.errors.append(c.message)

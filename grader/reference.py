@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 
 from day4 import manifest
-from day4.model import load_model
+from day4.model import load_model, shared_model
 
 # ---------------------------------------------------------------------------
 # Equation of motion terms
@@ -93,6 +93,16 @@ def kinetic_energy(m: mujoco.MjModel, q, qd) -> float:
 # ---------------------------------------------------------------------------
 
 
+def _plant(payload_mass: float, actuation: bool, timestep: float) -> mujoco.MjModel:
+    """The simulated model: the shared read-only one at its own timestep, else a copy."""
+    m = shared_model(payload_mass=payload_mass, actuation=actuation)
+    if m.opt.timestep == timestep:
+        return m
+    m = load_model(payload_mass=payload_mass, actuation=actuation)
+    m.opt.timestep = timestep
+    return m
+
+
 def gravity_comp_torque(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
     """Arm torques that cancel the bias at d's *current* state: ``qfrc_bias[:7]``.
 
@@ -162,14 +172,13 @@ def run_controller(
     dt = lab.timestep if timestep is None else float(timestep)
     dof = q_home.shape[0]
 
-    m = load_model(payload_mass=payload_mass, actuation=actuation)
-    m.opt.timestep = dt
+    m = _plant(payload_mass, actuation, dt)
     d = mujoco.MjData(m)
     if compensation not in ("bias", "gravity"):
         raise ValueError(f"compensation must be 'bias' or 'gravity', not {compensation!r}")
     ctrl = _Controller(m, None)
     if payload_mass or compensation == "gravity":
-        cm = load_model(actuation=actuation)
+        cm = shared_model(actuation=actuation)   # read only: the controller's stages
         ctrl = _Controller(cm, mujoco.MjData(cm), gravity_only=compensation == "gravity")
     hand = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, manifest.model_section()["hand_body"])
     d.qpos[:dof] = q_home
@@ -314,11 +323,10 @@ def run_tracking(
     duration = ct.duration if duration is None else float(duration)
     dof = lab.q_home.shape[0]
 
-    m = load_model(payload_mass=payload_mass)
-    m.opt.timestep = lab.timestep
+    m = _plant(payload_mass, False, lab.timestep)
     d = mujoco.MjData(m)
     exact = payload_mass == 0.0 and mass_scale == 1.0
-    cm = m if exact else load_model()
+    cm = m if exact else load_model() if mass_scale != 1.0 else shared_model()
     if mass_scale != 1.0:
         cm.body_mass[:] *= mass_scale
         if scale_inertia:

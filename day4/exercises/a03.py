@@ -132,9 +132,24 @@ def _run_compare(case: Case, exp, got, alt) -> Verdict:
 
 # --- steady_state_error -----------------------------------------------------
 
+def ss_inputs(case: Case) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, err)`` of a steady_state_error case: given as arrays, or as a signal.
+
+    The grader's cases are signals — ``t = k·dt`` for ``k < n`` and, per joint,
+    ``err = offset + Σ amp·sin(2π·freq·t + phase)`` — about 100 numbers instead of ~20 000
+    samples: every case travels to the kernel as the source of one cell.
+    """
+    if "err" in case:
+        return np.array(case["t"], float), np.array(case["err"], float)
+    t = np.arange(int(case["n"])) * float(case["dt"])
+    amp, freq, phase = (np.asarray(case[k], float) for k in ("amp", "freq", "phase"))  # (joints, K)
+    waves = amp * np.sin(2 * np.pi * freq * t[:, None, None] + phase)                  # (n, joints, K)
+    return t, np.asarray(case["offset"], float) + waves.sum(axis=2)
+
+
 def _ss_call(fn, case: Case):
-    return as_result(fn(np.array(case["t"]), np.array(case["err"]), tuple(case["window"]),
-                        tuple(case["joints"])))
+    t, err = ss_inputs(case)
+    return as_result(fn(t, err, tuple(case["window"]), tuple(case["joints"])))
 
 
 def _ss_compare(case: Case, exp, got, alt) -> Verdict:

@@ -112,13 +112,13 @@ def _id_qacc_before_forward(m, d, qacc):
 def _bias_expect(case: Case):
     from .. import reference as R
 
-    return (R.bias(harness.fresh_model(), case["q"], case["qd"]),)
+    return (R.bias(harness.shared_model(), case["q"], case["qd"]),)
 
 
 def _bias_alternatives(case: Case, expected=None) -> Lazy:
     from .. import reference as R
 
-    m = harness.fresh_model()
+    m = harness.shared_model()
     return Lazy({
         "stale_qfrc_bias": lambda: _run_mistake(_bias_no_forward, case),
         "stale_rne": lambda: _run_mistake(_rne_no_forward, case),
@@ -131,13 +131,13 @@ def _bias_alternatives(case: Case, expected=None) -> Lazy:
 def _grav_expect(case: Case):
     from .. import reference as R
 
-    return (R.gravity(harness.fresh_model(), case["q"]), np.array(case["qd"], float))
+    return (R.gravity(harness.shared_model(), case["q"]), np.array(case["qd"], float))
 
 
 def _grav_alternatives(case: Case, expected=None) -> Lazy:
     from .. import reference as R
 
-    m = harness.fresh_model()
+    m = harness.shared_model()
     return Lazy({
         "with_velocity": lambda: R.bias(m, case["q"], case["qd"]),
         "stale_rne": lambda: _run_mistake(_gravity_no_forward, case),
@@ -150,14 +150,14 @@ def _grav_alternatives(case: Case, expected=None) -> Lazy:
 def _id_expect(case: Case):
     from .. import reference as R
 
-    return (R.inverse_dynamics(harness.fresh_model(), case["q"], case["qd"], case["qdd"]),)
+    return (R.inverse_dynamics(harness.shared_model(), case["q"], case["qd"], case["qdd"]),)
 
 
 def eom_residual(case: Case, tau: np.ndarray) -> float:
     """max |M(q) q̈ + C(q, q̇)q̇ + g(q) − τ| (N·m) with the reference M and bias."""
     from .. import reference as R
 
-    m = harness.fresh_model()
+    m = harness.shared_model()
     q, qd, qdd = case["q"], case["qd"], np.array(case["qdd"], float)
     return float(np.max(np.abs(R.mass_matrix(m, q) @ qdd + R.bias(m, q, qd) - tau)))
 
@@ -165,7 +165,7 @@ def eom_residual(case: Case, tau: np.ndarray) -> float:
 def _id_alternatives(case: Case, expected=None) -> Lazy:
     from .. import reference as R
 
-    m = harness.fresh_model()
+    m = harness.shared_model()
     tau = lambda: (expected[0] if expected is not None else _id_expect(case)[0])  # noqa: E731
     return Lazy({
         "no_armature": lambda: R.rne(m, case["q"], case["qd"], case["qdd"]),

@@ -89,7 +89,7 @@ def _ke_no_forward(m, d):
 def _M_expect(case: Case):
     from .. import reference as R
 
-    return (R.mass_matrix(harness.fresh_model(), case["q"]),)
+    return (R.mass_matrix(harness.shared_model(), case["q"]),)
 
 
 def _expected(case: Case, expected, expect) -> np.ndarray:
@@ -97,7 +97,7 @@ def _expected(case: Case, expected, expect) -> np.ndarray:
 
 
 def _M_alternatives(case: Case, expected=None) -> Lazy:
-    m = harness.fresh_model()
+    m = harness.shared_model()
     M = lambda: _expected(case, expected, _M_expect)  # noqa: E731
     return Lazy({
         "stale": lambda: _run_mistake(_fullM_no_forward, case),
@@ -110,7 +110,7 @@ def _M_alternatives(case: Case, expected=None) -> Lazy:
 def _Mrne_alternatives(case: Case, expected=None) -> Lazy:
     from .. import reference as R
 
-    m = harness.fresh_model()
+    m = harness.shared_model()
     q, qd = case["q"], case["qd"]
     arm = np.diag(m.dof_armature)
     M = lambda: _expected(case, expected, _M_expect)  # noqa: E731
@@ -129,11 +129,11 @@ def _Mrne_alternatives(case: Case, expected=None) -> Lazy:
 def _ke_expect(case: Case):
     from .. import reference as R
 
-    return (np.asarray(R.kinetic_energy(harness.fresh_model(), case["q"], case["qd"])),)
+    return (np.asarray(R.kinetic_energy(harness.shared_model(), case["q"], case["qd"])),)
 
 
 def _ke_alternatives(case: Case, expected=None) -> Lazy:
-    m = harness.fresh_model()
+    m = harness.shared_model()
     qd = np.array(case["qd"], float)
     T = lambda: _expected(case, expected, _ke_expect)  # noqa: E731
     return Lazy({
@@ -146,7 +146,7 @@ def _ke_alternatives(case: Case, expected=None) -> Lazy:
 
 
 def _potential(case: Case) -> np.ndarray:
-    m = harness.fresh_model()
+    m = harness.fresh_model()   # changed below
     m.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
     d = mujoco.MjData(m)
     d.qpos[:], d.qvel[:] = case["q"], case["qd"]

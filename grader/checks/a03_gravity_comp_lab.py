@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from day4 import harness, manifest
+from day4.exercises.a03 import ss_inputs
 from .base import (
     THIN,
     ArtifactCheck,
@@ -17,6 +18,7 @@ from .base import (
     Exercise,
     Lazy,
     function_check,
+    hidden_payload,
     traj_tolerance,
 )
 
@@ -70,14 +72,14 @@ def _gc_cases(rng: np.random.Generator, hidden: bool) -> list[Case]:
 def _gc_expect(case: Case):
     from .. import reference as R
 
-    m = harness.fresh_model()
+    m = harness.shared_model()
     return (R.bias(m, case["q"], case["qd"])[:ARM],)
 
 
 def _gc_alternatives(case: Case, expected=None) -> Lazy:
     from .. import reference as R
 
-    return Lazy({"gravity_only": lambda: R.gravity(harness.fresh_model(), case["q"])[:ARM]})
+    return Lazy({"gravity_only": lambda: R.gravity(harness.shared_model(), case["q"])[:ARM]})
 
 
 # --- pd_torque --------------------------------------------------------------
@@ -132,7 +134,7 @@ def _run_cases(use_gc: bool, payload: bool):
                 "push_force": float(rng.choice([-1, 1]) * rng.uniform(0.5, 3.0)),
                 "q_home": list(map(float, lab.q_home + rng.uniform(-0.15, 0.15, ARM))),
                 "kp": list(map(float, lab.kp * s)), "kd": list(map(float, lab.kd * s)),
-                "payload_mass": float(rng.uniform(0.1, 0.5)) if payload else 0.0,
+                "payload_mass": hidden_payload(rng) if payload else 0.0,
                 "duration": float(rng.choice([3.5, 4.0, 4.5])),
             })
         return out
@@ -176,24 +178,33 @@ def _run_alternatives(case: Case, expected=None) -> Lazy:
 # --- steady_state_error -----------------------------------------------------
 
 def _ss_cases(rng: np.random.Generator, hidden: bool) -> list[Case]:
+    """Error signals (``ss_inputs``): a sag per joint plus three random oscillations."""
+    dt = manifest.lab().timestep
     out = []
-    for _ in range(3 if hidden else 2):
-        n = int(rng.integers(1500, 2600))
-        t = np.arange(n) * 0.002
-        out.append({"t": list(map(float, t)), "err": rng.normal(0, 0.05, (n, ARM)).tolist(),
-                    "window": [float(t[-1] - 1.0), float(t[-1])], "joints": [1, 3]})
-    out[0]["window"] = [4.0, 5.0] if out[0]["t"][-1] > 4.0 else out[0]["window"]
+    for i in range(3 if hidden else 2):
+        # case 0 covers t = 4.0 and 5.0 s (the lab's window); the window's edges are samples,
+        # so a slip at either edge changes the result
+        n = int(rng.integers(2501, 2600) if i == 0 else rng.integers(1500, 2600))
+        t = np.arange(n) * dt
+        lo, hi = (4.0, 5.0) if i == 0 else (float(t[-1 - round(1.0 / dt)]), float(t[-1]))
+        out.append({"n": n, "dt": dt,
+                    "offset": [float(x) for x in rng.uniform(-0.05, 0.05, ARM)],
+                    "amp": rng.uniform(0.002, 0.03, (ARM, 3)).tolist(),
+                    "freq": rng.uniform(0.2, 8.0, (ARM, 3)).tolist(),
+                    "phase": rng.uniform(0.0, 2 * np.pi, (ARM, 3)).tolist(),
+                    "window": [lo, hi], "joints": [1, 3]})
     return out
 
 
 def _ss_expect(case: Case):
     from .. import reference as R
 
-    return (np.asarray(R.steady_state_error(case["t"], case["err"], case["window"], case["joints"])),)
+    t, err = ss_inputs(case)
+    return (np.asarray(R.steady_state_error(t, err, case["window"], case["joints"])),)
 
 
 def _ss_alternatives(case: Case, expected=None) -> Lazy:
-    t, err = np.array(case["t"]), np.array(case["err"])
+    t, err = ss_inputs(case)
     e = np.abs(err)
     lo, hi = case["window"]
     j = np.array(case["joints"])

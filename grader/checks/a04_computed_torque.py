@@ -24,6 +24,7 @@ from .base import (
     Exercise,
     Lazy,
     function_check,
+    hidden_payload,
     traj_tolerance,
 )
 
@@ -130,7 +131,7 @@ def _ct_cases(rng: np.random.Generator, hidden: bool) -> list[Case]:
 def _ct_ref(case: Case, damping_comp: bool = True) -> np.ndarray:
     from .. import reference as R
 
-    m = harness.fresh_model()
+    m = harness.shared_model()
     d = harness.forwarded_data(m, case["q"], case["qd"])
     return R.computed_torque(m, d, *(np.array(case[k]) for k in _CT_ARGS),
                              damping_comp=damping_comp)
@@ -143,7 +144,7 @@ def _ct_expect(case: Case):
 def _ct_alternatives(case: Case, expected=None) -> Lazy:
     from .. import reference as R
 
-    m = harness.fresh_model()
+    m = harness.shared_model()
     a = {k: np.array(case[k]) for k in _CT_ARGS}
     q, qd = np.array(case["q"]), np.array(case["qd"])
     tau = lambda: np.asarray(expected[0] if expected is not None else _ct_ref(case))  # noqa: E731
@@ -212,7 +213,7 @@ def _model_error_cases(rng: np.random.Generator, hidden: bool) -> list[Case]:
     out = [_track_case("ct", payload_mass=lab.payload_mass),
            _track_case("ct", mass_scale=1.0 + ct.mass_error)]
     if hidden:
-        out.append(_track_case("ct", payload_mass=float(rng.uniform(0.1, 0.5)),
+        out.append(_track_case("ct", payload_mass=hidden_payload(rng),
                                mass_scale=float(rng.choice([-1, 1]) * rng.uniform(0.03, 0.15) + 1),
                                duration=float(rng.choice([3.0, 3.5, 4.0]))))
         out.append(_track_case("pdg", mass_scale=float(rng.uniform(0.85, 0.95)),

@@ -48,6 +48,18 @@ from day4.exercises.base import (  # noqa: F401  (re-exported: the grader's call
 )
 
 
+# Hidden payload masses (kg) come from this grid, not a continuum: every payload is a model
+# compiled from XML (~0.5 s) and cached on disk (~40 MB), so a batch compiles each of these
+# once instead of once per submission. Five masses times the other random inputs (pose,
+# gains, push, duration) still leave nothing to memorise.
+HIDDEN_PAYLOADS = (0.1, 0.2, 0.3, 0.4, 0.5)
+
+
+def hidden_payload(rng: np.random.Generator) -> float:
+    """A payload mass (kg) for a hidden case, from :data:`HIDDEN_PAYLOADS`."""
+    return float(HIDDEN_PAYLOADS[int(rng.integers(len(HIDDEN_PAYLOADS)))])
+
+
 class Lazy(Mapping):
     """Mistake name → array, each computed on first access (None: does not apply here).
 

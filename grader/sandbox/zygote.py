@@ -51,19 +51,25 @@ def preload() -> None:
     import gc
     import importlib
 
+    from day4 import kernel_boot
+
+    kernel_boot.keep_freed_memory()   # before the heap grows: every forked kernel inherits it
+
     for name in PRELOAD:
         try:
             importlib.import_module(name)
         except Exception:  # a missing optional piece only costs the kernel an import
             pass
     try:
-        from day4 import model
+        from day4 import manifest, model
 
         model.load()
+        model.load_model(payload_mass=manifest.lab().payload_mass)   # the lab's plant
     except Exception:
         pass
     gc.collect()
     gc.freeze()
+    kernel_boot.release_free_memory()   # what loading freed: the children need none of it
 
 
 def _serve_one(conn: socket.socket) -> None:
