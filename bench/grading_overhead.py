@@ -14,6 +14,8 @@ On the same notebook (default ``solutions/03_gravity_comp_lab.ipynb``), in one r
    the whole process tree (``resource.getrusage(RUSAGE_CHILDREN)``), peak RSS of the grader
    parent (``psutil`` + ``/proc/PID/status`` VmHWM, polled), and the median of each stage the
    grader reports in ``timings`` (kernel_start, cells, probes, compare, …);
+   Then the grader's own share: up to 10 notebooks of the same assignment whose 25 cells
+   compute nothing, at ``-j 2`` — what grading costs without the notebook's own work;
 4. ``model.load()`` in a fresh interpreter: first load (empty cache) and cached load;
 5. ``python -m day4.check`` on a copy, when ``day4/check.py`` exists.
 
@@ -295,8 +297,21 @@ class Batch:
         return self.cpu_s / self.n
 
 
-def make_batch(notebook: Path, n: int, root: Path) -> Path:
-    folder = root / "class"
+def idle_notebook(assignment: str, path: Path, cells: int = 25) -> Path:
+    """A notebook of ``assignment`` whose ``cells`` code cells compute nothing: grading it
+    costs what the grader itself does per submission (kernel, probe round trip, reference
+    for the hidden cases, judge, report), without the notebook's own work."""
+    import nbformat
+
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(f"x{i} = {i}") for i in range(cells)],
+                                  metadata={"day4": {"assignment": assignment}})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    nbformat.write(nb, path)
+    return path
+
+
+def make_batch(notebook: Path, n: int, root: Path, name: str = "class") -> Path:
+    folder = root / name
     for i in range(n):
         d = folder / f"student-{i + 1:03d}"
         d.mkdir(parents=True)
@@ -440,6 +455,14 @@ def main(argv: list[str] | None = None) -> int:
                   f"exit {b.returncode}", flush=True)
             for f in failures(b.report)[:3]:
                 print(f"  ! {f}")
+        # the grader's own share: the same assignment, a notebook that computes nothing
+        meta = json.loads(nb.read_text(encoding="utf-8")).get("metadata", {})
+        assignment = (meta.get("day4") or {}).get("assignment") or nb.stem
+        idle_n = min(args.n, 10)
+        idle_nb = idle_notebook(assignment, Path(tmp) / "idle" / nb.name)
+        idle = run_batch(make_batch(idle_nb, idle_n, Path(tmp), "idle-class"), idle_n, 2,
+                         Path(tmp) / "idle.json")
+        print(f"  batch -j 2 of {idle_n} notebooks that compute nothing: {idle.wall_s:.1f} s", flush=True)
 
     # 4-5. model loading, make check
     mc = model_cache_numbers(args.reps)
@@ -472,6 +495,12 @@ def main(argv: list[str] | None = None) -> int:
         cells = "".join(f"{'—' if f(b) is None else format(f(b), '.2f'):>12}" for b in batches.values())
         print(f"{name:34}{cells}")
     print()
+    own = idle.cpu_per_submission_s
+    print(f"per-submission CPU at -j 2: {batches[2].cpu_per_submission_s:.2f} s = the grader's own "
+          f"{own:.2f} s (kernel, probe, reference at the hidden cases, judge, report: measured on "
+          f"{idle_n} notebooks of 25 cells that compute nothing) + "
+          f"{batches[2].cpu_per_submission_s - own:.2f} s running this notebook's cells and its "
+          f"functions at the hidden cases")
     print(f"model.load(): first {mc['first']:.3f} s (empty cache), cached {mc['cached']:.3f} s, "
           f"in the user's cache ({mc['cache_dir']}) {mc['user_cache']:.3f} s "
           f"(CPU {mc['user_cache_cpu']:.3f} s, both threads); nominal .mjb {mc['mjb_mb']:.1f} MB")
@@ -512,6 +541,7 @@ def main(argv: list[str] | None = None) -> int:
         args.json.write_text(json.dumps({
             "n": args.n, "bare_s": bare, "bare_cpu_s": bare_cpu, "graded_s": graded, "one_lab_stages": one,
             "batches": {j: {k: v for k, v in vars(b).items() if k != "report"} for j, b in batches.items()},
+            "idle_batch": {k: v for k, v in vars(idle).items() if k != "report"},
             "model_load": mc, "check": chk, "goals": {r.goal.key: [r.value, r.status] for r in table},
         }, indent=1))
     if invalid:

@@ -187,16 +187,30 @@ def release_free_memory() -> None:
         pass
 
 
-def main(argv: list[str]) -> None:
-    """A cold start: hooks, then ipykernel_launcher as ``python -m`` would run it."""
-    import runpy
+def _start_kernel(argv: list[str]) -> None:
+    """ipykernel's app, as ``ipykernel_launcher`` starts it, with the notebook's calls of its
+    simulations recorded for the probe (:mod:`day4.callmemo`)."""
+    from ipykernel.kernelapp import IPKernelApp
 
+    sys.argv = ["ipykernel_launcher", *argv]
+    app = IPKernelApp.instance()
+    app.initialize(argv)
+    try:
+        from . import callmemo
+
+        callmemo.install(app.shell)
+    except Exception:   # the probe then simply runs every case
+        pass
+    app.start()
+
+
+def main(argv: list[str]) -> None:
+    """A cold start: hooks, then the kernel as ``python -m ipykernel_launcher`` would run it."""
     keep_freed_memory()
     install_hooks()
-    sys.argv = ["ipykernel_launcher", *argv]
     if sys.path and sys.path[0] in ("", os.getcwd()):
         sys.path.pop(0)  # as ipykernel_launcher does: the cwd is not a package source
-    runpy.run_module("ipykernel_launcher", run_name="__main__", alter_sys=True)
+    _start_kernel(argv)
 
 
 def run_forked(argv: list[str], env: dict[str, str]) -> None:
@@ -218,12 +232,7 @@ def run_forked(argv: list[str], env: dict[str, str]) -> None:
     install_hooks()
     code = 0
     try:
-        from ipykernel.kernelapp import IPKernelApp
-
-        sys.argv = ["ipykernel_launcher", *argv]
-        app = IPKernelApp.instance()
-        app.initialize(argv)
-        app.start()
+        _start_kernel(argv)
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else 0
     except BaseException:

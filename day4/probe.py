@@ -50,6 +50,10 @@ def call_check(check_id: str, cases: list[dict], namespace: dict[str, Any]) -> d
     if not callable(fn):
         record["missing"] = missing_message(chk.function)
         return record
+    if chk.reuse:
+        from . import callmemo
+
+        fn = callmemo.reusing(fn)
     arrays = {}
     for i, case in enumerate(cases):
         try:

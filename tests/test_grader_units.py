@@ -96,6 +96,45 @@ def test_check_rng_streams_are_independent():
     assert np.array_equal(a, plan.check_rng(1, "gc_torque").random(3))
 
 
+def test_hidden_cases_are_compact_and_their_payloads_come_from_the_grid():
+    """Every case goes to the kernel as the source of one cell: it stays small, and hidden
+    payload masses reuse a handful of compiled (and cached) models."""
+    from day4 import manifest
+    from grader.checks.base import HIDDEN_PAYLOADS
+
+    defaults = (0.0, manifest.lab().payload_mass)      # the public, default cases
+    seen = set()
+    for seed in range(40):
+        for name in ("03_gravity_comp_lab", "04_computed_torque"):
+            cases = plan.cases_for(registry.get(name), seed)
+            assert len(json.dumps(cases)) < 40_000, name
+            for case in (c for cs in cases.values() for c in cs):
+                mass = case.get("payload_mass", 0.0)
+                if mass not in defaults:
+                    assert mass in HIDDEN_PAYLOADS, (name, mass)
+                    seen.add(mass)
+    assert seen == set(HIDDEN_PAYLOADS)
+
+
+def test_steady_state_cases_are_signals_with_samples_on_the_window_edges():
+    from day4.exercises.a03 import ss_inputs
+
+    chk = next(c for c in registry.get("03_gravity_comp_lab").checks if c.id == "steady_error")
+    for hidden, rng in ((True, np.random.default_rng(3)), (False, np.random.default_rng(0))):
+        for i, case in enumerate(chk.cases(rng, hidden)):
+            t, err = ss_inputs(case)
+            assert err.shape == (case["n"], 7) and np.all(np.isfinite(err))
+            lo, hi = case["window"]
+            assert lo in t and hi in t and hi - lo == pytest.approx(1.0)
+            assert (lo, hi) == (4.0, 5.0) or i > 0
+            # joints differ, and signs mix: the joint and signed-mean slips change the result
+            assert len({round(float(np.mean(np.abs(err[:, j]))), 6) for j in range(7)}) == 7
+            assert (err < 0).any() and (err > 0).any()
+    explicit = {"t": [0.0, 0.1], "err": [[1.0] * 7, [2.0] * 7]}
+    t, err = ss_inputs(explicit)
+    assert t.tolist() == [0.0, 0.1] and err.shape == (2, 7)
+
+
 def test_secret_never_reaches_the_kernel(monkeypatch, tmp_path):
     monkeypatch.setenv(plan.SECRET_ENV, "s3cr3t-0f-th3-1nstructor")
     monkeypatch.setenv("DAY4_TEST_TOKEN", "tok")

@@ -438,3 +438,42 @@ def test_two_processes_filling_the_same_entry_at_once(tmp_path, scene):
     assert all(err == "" for _, err in outs)
     assert model._read_entry(folder, model.cache_key(scene)) is not None
     assert sorted(p.suffix for p in folder.iterdir()) == [".json", ".mjb"]
+
+
+# ---------------------------------------------------------------------------
+# The shared (read-only) model
+# ---------------------------------------------------------------------------
+
+
+def test_shared_model_is_load_models_model_without_the_copy():
+    for kw in ({}, {"actuation": True}, {"payload_mass": PAYLOAD}):
+        shared = model.shared_model(**kw)
+        assert model.shared_model(**kw) is shared
+        own = model.load_model(**kw)
+        assert own is not shared and np.array_equal(saved_bytes(shared), saved_bytes(own)), kw
+    assert model.shared_model().opt.disableflags & mujoco.mjtDisableBit.mjDSBL_ACTUATION
+    assert not model.shared_model(actuation=True).opt.disableflags & mujoco.mjtDisableBit.mjDSBL_ACTUATION
+
+
+def test_grading_never_changes_the_shared_models():
+    """The reference and the checks' inputs read the shared models: every expected result and
+    every likely mistake of 01-03 at hidden cases leaves them bit-identical."""
+    from grader import plan
+    from grader.checks import registry
+    from grader.checks.base import FunctionCheck, HIDDEN_PAYLOADS
+
+    variants = [{}, {"actuation": True}] + [{"payload_mass": m} for m in (PAYLOAD, *HIDDEN_PAYLOADS)]
+    before = {str(kw): saved_bytes(model.shared_model(**kw)) for kw in variants}
+    n = 0
+    for name in ("01_mj_rne", "02_mass_matrix", "03_gravity_comp_lab"):
+        a = registry.get(name)
+        for chk in (c for c in a.checks if isinstance(c, FunctionCheck)):
+            for case in plan.cases_for(a, 11)[chk.id]:
+                expected = chk.expect(case)
+                alt = chk.alternatives(case, expected)
+                for key in alt:
+                    alt.get(key)
+                n += 1
+    assert n > 30
+    for kw in variants:
+        assert np.array_equal(saved_bytes(model.shared_model(**kw)), before[str(kw)]), kw

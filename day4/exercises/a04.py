@@ -198,9 +198,9 @@ CHECKS = (
     RuntimeCheck("ct_torque", "computed-torque law from the current state", "computed_torque", 1,
                  _ct_call, _ct_compare),
     RuntimeCheck("track", "computed torque and PD + gravity comp runs match the reference",
-                 "run_tracking", 3, _track_call, _track_compare),
+                 "run_tracking", 3, _track_call, _track_compare, reuse=True),
     RuntimeCheck("track_options", "damping comp off, start on the trajectory, clipping",
-                 "run_tracking", 3, _track_call, _track_compare),
+                 "run_tracking", 3, _track_call, _track_compare, reuse=True),
     RuntimeCheck("track_model_error", "the controller's model is wrong (payload, masses)",
-                 "run_tracking", 3, _track_call, _track_compare),
+                 "run_tracking", 3, _track_call, _track_compare, reuse=True),
 )

@@ -42,6 +42,9 @@ class RuntimeCheck:
     n_outputs: int
     call: Callable[[Callable, Case], Result]             # build inputs, call, normalise
     compare: Callable[[Case, Result, Result, Alternatives], Verdict]
+    # A simulation: while grading, a case the notebook itself already ran with the same
+    # arguments is answered from that run (``day4.callmemo``); hidden cases always run.
+    reuse: bool = False
 
 
 # ---------------------------------------------------------------------------
