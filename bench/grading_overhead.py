@@ -14,8 +14,10 @@ On the same notebook (default ``solutions/03_gravity_comp_lab.ipynb``), in one r
    the whole process tree (``resource.getrusage(RUSAGE_CHILDREN)``), peak RSS of the grader
    parent (``psutil`` + ``/proc/PID/status`` VmHWM, polled), and the median of each stage the
    grader reports in ``timings`` (kernel_start, cells, probes, compare, …);
-   Then the grader's own share: up to 10 notebooks of the same assignment whose 25 cells
-   compute nothing, at ``-j 2`` — what grading costs without the notebook's own work;
+   then ``-j 2`` at N/2: a batch pays its start-up once (imports, a warm parent per worker),
+   so the goals for a class of 100 come from the line through N/2 and N, not from N scaled;
+   then 1 and 10 notebooks of the same assignment whose 25 cells compute nothing — the
+   grader's own work per submission, without the notebook's;
 4. ``model.load()`` in a fresh interpreter: first load (empty cache) and cached load;
 5. ``python -m day4.check`` on a copy, when ``day4/check.py`` exists.
 
@@ -154,6 +156,35 @@ def failures(report_json: dict) -> list[str]:
 def project(wall_s: float, n: int, target: int = CLASS_SIZE) -> float:
     """Linear projection of a batch's wall time from N submissions to ``target``."""
     return wall_s / n * target
+
+
+@dataclass(frozen=True)
+class Fit:
+    """``total(n) ≈ start + n × each`` for wall time and CPU, from two batch sizes: a batch
+    pays its start-up (imports, one warm parent per worker, first compilations) once."""
+
+    start_s: float
+    each_s: float
+    cpu_start_s: float
+    cpu_each_s: float
+
+    def wall(self, n: int) -> float:
+        return self.start_s + n * self.each_s
+
+    def cpu_per_submission(self, n: int) -> float:
+        """The CPU of a batch of ``n``, start-up included, divided by ``n``."""
+        return self.cpu_start_s / n + self.cpu_each_s
+
+
+def fit(small: "Batch", big: "Batch") -> Fit | None:
+    """The line through two batches (None when they cannot give one: equal sizes, or a
+    negative slope or start-up, which noise can produce on a busy machine)."""
+    if big.n <= small.n:
+        return None
+    each = (big.wall_s - small.wall_s) / (big.n - small.n)
+    cpu_each = (big.cpu_s - small.cpu_s) / (big.n - small.n)
+    f = Fit(big.wall_s - big.n * each, each, big.cpu_s - big.n * cpu_each, cpu_each)
+    return f if min(f.start_s, f.each_s, f.cpu_start_s, f.cpu_each_s) >= 0 else None
 
 
 # ---------------------------------------------------------------------------
@@ -455,14 +486,20 @@ def main(argv: list[str] | None = None) -> int:
                   f"exit {b.returncode}", flush=True)
             for f in failures(b.report)[:3]:
                 print(f"  ! {f}")
-        # the grader's own share: the same assignment, a notebook that computes nothing
+        # the start-up a batch pays once: the same at half the size, then a line through both
+        half = None
+        if args.n >= 4:
+            half = run_batch(make_batch(nb, args.n // 2, Path(tmp), "half-class"), args.n // 2, 2,
+                             Path(tmp) / "half.json")
+            print(f"  batch -j 2: {half.wall_s:.1f} s for {half.n}", flush=True)
+        # the grader's own share: the same assignment, notebooks that compute nothing (1 and 10)
         meta = json.loads(nb.read_text(encoding="utf-8")).get("metadata", {})
         assignment = (meta.get("day4") or {}).get("assignment") or nb.stem
-        idle_n = min(args.n, 10)
         idle_nb = idle_notebook(assignment, Path(tmp) / "idle" / nb.name)
-        idle = run_batch(make_batch(idle_nb, idle_n, Path(tmp), "idle-class"), idle_n, 2,
-                         Path(tmp) / "idle.json")
-        print(f"  batch -j 2 of {idle_n} notebooks that compute nothing: {idle.wall_s:.1f} s", flush=True)
+        idle = [run_batch(make_batch(idle_nb, k, Path(tmp), f"idle-{k}"), k, 2, Path(tmp) / f"idle{k}.json")
+                for k in (1, 10)]
+        print(f"  batch -j 2 of 1 and 10 notebooks that compute nothing: {idle[0].wall_s:.1f} s, "
+              f"{idle[1].wall_s:.1f} s", flush=True)
 
     # 4-5. model loading, make check
     mc = model_cache_numbers(args.reps)
@@ -495,12 +532,19 @@ def main(argv: list[str] | None = None) -> int:
         cells = "".join(f"{'—' if f(b) is None else format(f(b), '.2f'):>12}" for b in batches.values())
         print(f"{name:34}{cells}")
     print()
-    own = idle.cpu_per_submission_s
-    print(f"per-submission CPU at -j 2: {batches[2].cpu_per_submission_s:.2f} s = the grader's own "
-          f"{own:.2f} s (kernel, probe, reference at the hidden cases, judge, report: measured on "
-          f"{idle_n} notebooks of 25 cells that compute nothing) + "
-          f"{batches[2].cpu_per_submission_s - own:.2f} s running this notebook's cells and its "
-          f"functions at the hidden cases")
+    lab_fit = fit(half, batches[2]) if half is not None else None
+    idle_fit = fit(*idle)
+    if lab_fit is not None:
+        print(f"-j 2, a line through N = {half.n} and {args.n}: wall ≈ {lab_fit.start_s:.1f} s + "
+              f"n × {lab_fit.each_s:.2f} s; CPU ≈ {lab_fit.cpu_start_s:.1f} s + n × {lab_fit.cpu_each_s:.2f} s")
+    if idle_fit is not None:
+        print(f"the grader's own work (notebooks of 25 cells that compute nothing; kernel, probe, "
+              f"reference at the hidden cases, judge, report): CPU ≈ {idle_fit.cpu_start_s:.1f} s + "
+              f"n × {idle_fit.cpu_each_s:.2f} s")
+    if lab_fit is not None and idle_fit is not None:
+        print(f"so each lab submission: {lab_fit.cpu_each_s:.2f} s of CPU = {idle_fit.cpu_each_s:.2f} s "
+              f"the grader's + {lab_fit.cpu_each_s - idle_fit.cpu_each_s:.2f} s the notebook's cells and "
+              f"its functions at the hidden cases")
     print(f"model.load(): first {mc['first']:.3f} s (empty cache), cached {mc['cached']:.3f} s, "
           f"in the user's cache ({mc['cache_dir']}) {mc['user_cache']:.3f} s "
           f"(CPU {mc['user_cache_cpu']:.3f} s, both threads); nominal .mjb {mc['mjb_mb']:.1f} MB")
@@ -514,17 +558,31 @@ def main(argv: list[str] | None = None) -> int:
     print()
     j2 = batches[2]
     warm = warm_parent_rss(j2.report)
+    if j2.n >= CLASS_SIZE:
+        class_s, class_note = project(j2.wall_s, j2.n), f"measured N = {j2.n}: {j2.wall_s:.1f} s"
+        cpu_s, cpu_note = j2.cpu_per_submission_s, f"-j 2, N = {j2.n}, process tree"
+    elif lab_fit is not None:
+        class_s = lab_fit.wall(CLASS_SIZE)
+        class_note = (f"{lab_fit.start_s:.1f} s + {CLASS_SIZE} × {lab_fit.each_s:.2f} s, the line through "
+                      f"N = {half.n} and {j2.n}; linear from N = {j2.n}: {project(j2.wall_s, j2.n):.0f} s")
+        cpu_s = lab_fit.cpu_per_submission(CLASS_SIZE)
+        cpu_note = (f"a batch of {CLASS_SIZE} at -j 2, from the same line; N = {j2.n} alone: "
+                    f"{j2.cpu_per_submission_s:.2f} s")
+    else:
+        class_s = project(j2.wall_s, j2.n)
+        class_note = f"measured N = {j2.n}: {j2.wall_s:.1f} s, projected linearly to {CLASS_SIZE}"
+        cpu_s, cpu_note = j2.cpu_per_submission_s, f"-j 2, N = {j2.n}, process tree"
     measured = {
         "one_lab_ratio": mg / mb,
-        "class_j2_s": project(j2.wall_s, j2.n),
-        "cpu_per_submission_s": j2.cpu_per_submission_s,
+        "class_j2_s": class_s,
+        "cpu_per_submission_s": cpu_s,
         "model_load_cached_s": mc["user_cache"],
         "warm_parent_rss_mb": warm,
     }
     notes = {
         "one_lab_ratio": f"{mg:.2f} s / {mb:.2f} s",
-        "class_j2_s": f"measured N = {j2.n}: {j2.wall_s:.1f} s, projected linearly to {CLASS_SIZE}",
-        "cpu_per_submission_s": f"-j 2, process tree; -j 1: {batches[1].cpu_per_submission_s:.2f} s",
+        "class_j2_s": class_note,
+        "cpu_per_submission_s": f"{cpu_note}; -j 1: {batches[1].cpu_per_submission_s:.2f} s",
         "model_load_cached_s": f"fresh interpreter; first run {mc['first']:.2f} s; "
                                f"CPU {mc['user_cache_cpu']:.3f} s",
         "warm_parent_rss_mb": ("from the grader's timings['warm_parent_rss_mb']" if warm is not None
@@ -533,15 +591,20 @@ def main(argv: list[str] | None = None) -> int:
     invalid = set()
     if one_bad:
         invalid.add("one_lab_ratio")
-    if failures(j2.report) or j2.returncode != 0 or len(j2.report.get("submissions", [])) != j2.n:
-        invalid |= {"class_j2_s", "cpu_per_submission_s"}
+    for b in (j2, half):
+        if b is not None and (failures(b.report) or b.returncode != 0
+                              or len(b.report.get("submissions", [])) != b.n):
+            invalid |= {"class_j2_s", "cpu_per_submission_s"}
     table = evaluate(measured, notes, invalid)
     print(goal_table(table))
     if args.json:
         args.json.write_text(json.dumps({
             "n": args.n, "bare_s": bare, "bare_cpu_s": bare_cpu, "graded_s": graded, "one_lab_stages": one,
             "batches": {j: {k: v for k, v in vars(b).items() if k != "report"} for j, b in batches.items()},
-            "idle_batch": {k: v for k, v in vars(idle).items() if k != "report"},
+            "half_batch": None if half is None else {k: v for k, v in vars(half).items() if k != "report"},
+            "idle_batches": [{k: v for k, v in vars(b).items() if k != "report"} for b in idle],
+            "fits": {"lab_j2": None if lab_fit is None else vars(lab_fit),
+                     "idle_j2": None if idle_fit is None else vars(idle_fit)},
             "model_load": mc, "check": chk, "goals": {r.goal.key: [r.value, r.status] for r in table},
         }, indent=1))
     if invalid:

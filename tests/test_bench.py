@@ -136,6 +136,19 @@ def test_projection_and_batch_numbers(bench):
     assert b.per_submission_s == pytest.approx(2.5) and b.cpu_per_submission_s == pytest.approx(3.9)
 
 
+def test_a_line_through_two_batches_separates_start_up_from_each_submission(bench):
+    def batch(n, wall, cpu):
+        return bench.Batch(jobs=2, n=n, wall_s=wall, cpu_s=cpu, parent_peak_mb=1, tree_peak_mb=1,
+                           process_peak_mb=1, stages={}, report={}, returncode=0)
+
+    f = bench.fit(batch(10, 16.0, 25.0), batch(20, 28.0, 45.0))
+    assert (f.start_s, f.each_s, f.cpu_start_s, f.cpu_each_s) == pytest.approx((4.0, 1.2, 5.0, 2.0))
+    assert f.wall(100) == pytest.approx(124.0)                  # linear from N = 20: 140 s
+    assert f.cpu_per_submission(100) == pytest.approx(2.05)
+    assert bench.fit(batch(20, 28.0, 45.0), batch(20, 28.0, 45.0)) is None
+    assert bench.fit(batch(10, 30.0, 25.0), batch(20, 28.0, 45.0)) is None   # noise: no line
+
+
 def test_n_from_flag_or_env(bench, monkeypatch):
     monkeypatch.delenv("BENCH_N", raising=False)
     assert bench.build_parser().parse_args([]).n == 20
