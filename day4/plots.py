@@ -8,9 +8,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
-
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.layout_engine import TightLayoutEngine
 
 NO_GC = dict(color="C3", label="PD only")
 GC = dict(color="C0", label="PD + gravity comp")
@@ -29,7 +29,9 @@ def _finish(fig, axes, column_titles: tuple[str, ...], title: str, path,
         ax.set_xlabel("time (s)")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    # tight_layout() without installing a layout engine on the figure: with one, savefig
+    # draws the whole figure twice (a dry run to redo the layout), a third of the lab's plot.
+    TightLayoutEngine().execute(fig)
     if path is not None:
         fig.savefig(path, dpi=120)
     return fig
