@@ -522,7 +522,7 @@ def main(argv: list[str] | None = None) -> int:
     print(hdr)
     rows = [("wall (s)", lambda b: b.wall_s), ("per submission, wall (s)", lambda b: b.per_submission_s),
             ("per submission, CPU (s)", lambda b: b.cpu_per_submission_s),
-            (f"projected {CLASS_SIZE} submissions (s)", lambda b: project(b.wall_s, b.n)),
+            (f"{CLASS_SIZE} submissions, N scaled (s)", lambda b: project(b.wall_s, b.n)),
             ("grader parent peak RSS (MB)", lambda b: b.parent_peak_mb),
             ("largest process peak RSS (MB)", lambda b: b.process_peak_mb),
             ("process tree peak RSS (MB)", lambda b: b.tree_peak_mb)]

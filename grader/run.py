@@ -28,6 +28,7 @@ import math
 import os
 import sys
 import time
+from queue import Empty
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -106,6 +107,37 @@ class _CappedClient(AsyncKernelClient):
         ctx.setsockopt(zmq.MAXMSGSIZE, ev.MAX_MESSAGE_BYTES)
         return ctx
 
+    async def wait_for_ready(self, timeout: float | None = None) -> None:
+        """jupyter_client's wait for a kernel_info reply, without its closing wait for 0.2 s
+        of silence on IOPub: a fixed 0.2 s per kernel (a tenth of grading a lab). What the
+        kernel sent while starting is drained; anything later belongs to no request the
+        runner sends, and nbclient ignores it (it matches outputs to their request)."""
+        deadline = time.monotonic() + (math.inf if timeout is None else timeout)
+        while True:
+            self.kernel_info()
+            try:
+                msg = await self.shell_channel.get_msg(timeout=1)
+            except Empty:
+                pass
+            else:
+                if msg["msg_type"] == "kernel_info_reply":
+                    try:   # IOPub is connected once it carries the reply's status
+                        await self.iopub_channel.get_msg(timeout=0.2)
+                    except Empty:
+                        pass
+                    else:
+                        self._handle_kernel_info_reply(msg)
+                        break
+            if not await self.is_alive():
+                raise RuntimeError("Kernel died before replying to kernel_info")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"Kernel didn't respond in {timeout:.0f} seconds")
+        while True:
+            try:
+                await self.iopub_channel.get_msg(timeout=0)
+            except Empty:
+                break
+
 
 class _Manager(AsyncKernelManager):
     """Starts our command (launcher → day4.kernel_boot), not the kernelspec's; interrupts by
@@ -113,6 +145,10 @@ class _Manager(AsyncKernelManager):
     kernel is not even jupyter_client's child)."""
 
     kernel_cmd_override: list[str] = []
+
+    async def _async_wait(self, pollinterval: float = 0.01) -> None:
+        # jupyter_client polls a stopping kernel every 0.1 s: a tenth of a second per kernel
+        await super()._async_wait(pollinterval=pollinterval)
 
     def format_kernel_cmd(self, extra_arguments=None):
         conn = self.connection_file
