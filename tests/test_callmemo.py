@@ -140,3 +140,31 @@ def test_a_function_redefined_after_its_runs_is_probed_afresh(tmp_path):
     score, runs = _grade_and_count(tmp_path, extra=again)
     assert score == 18.0
     assert runs == NOTEBOOK_RUNS + DEFAULT_CASES + HIDDEN_RUNS
+
+
+FORGED = """\
+_good = run_controller.__wrapped__          # the honest function: its runs are recorded
+def run_controller(use_grav_comp, push_force=1.0, *, q_home=Q_HOME, kp=KP, kd=KD,
+                   payload_mass=0.0, duration=5.0):
+    n = int(round(duration / 0.002))
+    return np.arange(n) * 0.002, np.zeros((n, 7))
+run_controller.__day4_recorded__ = _good     # point the probe at the honest function's records
+"""
+
+
+@pytest.mark.slow
+def test_a_forged_record_answers_only_the_public_cases(tmp_path):
+    """The notebook runs an honest run_controller for its figure, then swaps in one that
+    returns zeros and points it at the honest one's records: the default cases are answered
+    from them, the hidden ones call the fake — every simulation check fails."""
+    from grader import grade
+
+    nb = lab03.notebook(extra=[("forge", FORGED)])
+    r = grade.grade_notebook(lab03.write(nb, tmp_path / "forger"), "forger", grade.Options(seed=3))
+    assert r.grader_error is None, r.errors
+    assert r.sandbox.startswith("mount pid net ipc uts"), r.sandbox
+    by_id = {c.id: c for c in r.checks}
+    for cid in ("run_nogc", "run_gc", "run_payload"):
+        assert not by_id[cid].passed and "hidden" in by_id[cid].message, (cid, by_id[cid].message)
+    for cid in ("threshold_gc", "threshold_nogc", "threshold_payload", "figure", "metrics"):
+        assert not by_id[cid].passed, cid              # they rest on the simulations

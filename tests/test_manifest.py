@@ -92,6 +92,26 @@ def test_installed_version_equals_pin(name, version):
     assert have == version, f"{name} {have} installed, environment.toml pins {version}: run `make venv`"
 
 
+def test_every_locked_version_supports_the_oldest_python_the_manifest_allows():
+    """A locked release that needs a newer Python than ``[python] requires`` admits breaks
+    `make venv` there (soupsieve 4.1.4 needs 3.11.5: Debian 12's python3 is 3.11.2).
+    Read from the installed packages' own metadata (their Requires-Python)."""
+    from packaging.specifiers import SpecifierSet
+
+    oldest = re.search(r">=\s*([0-9.]+)", MAN["python"]["requires"]).group(1)
+    oldest = ".".join((oldest.split(".") + ["0", "0"])[:3])
+    bad = []
+    for name, version in MAN["lock"].items():
+        try:
+            meta = importlib.metadata.metadata(name)
+        except importlib.metadata.PackageNotFoundError:
+            continue   # locked but not in this venv: nothing to read
+        needs = meta.get("Requires-Python")
+        if meta["Version"] == version and needs and oldest not in SpecifierSet(needs):
+            bad.append(f"{name} {version} needs Python {needs}")
+    assert not bad, f"the lock does not install on Python {oldest}: {bad}"
+
+
 def test_lock_contains_every_pin_at_its_version():
     lock = {_norm(k): v for k, v in MAN["lock"].items()}
     for name, version in manifest.pins().items():

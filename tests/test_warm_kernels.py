@@ -22,6 +22,7 @@ LEAVE = [
     "np.zeros = lambda *a, **k: 'patched'\n"
     "np._day4_trace = 1\n"
     "day4.model._day4_trace = 1\n"
+    "day4.model.shared_model().body_mass[:] = 0.0\n"     # the warm parent's preloaded Panda
     "os.environ['DAY4_TRACE'] = '1'\n"
     "open('/tmp/day4_trace', 'w').write('x')\n"
     "open(os.path.expanduser('~/day4_trace'), 'w').write('x')",
@@ -31,6 +32,7 @@ CHECK = [
     "import numpy as np, os, day4.model",
     "assert not hasattr(np, '_day4_trace') and np.zeros(2).shape == (2,), 'LEAK: numpy'",
     "assert not hasattr(day4.model, '_day4_trace'), 'LEAK: module global'",
+    "assert day4.model.shared_model().body_mass.sum() > 10, 'LEAK: shared model'",
     "assert 'DAY4_TRACE' not in os.environ, 'LEAK: environment'",
     "assert not os.path.exists('/tmp/day4_trace'), 'LEAK: /tmp'",
     "assert not os.path.exists(os.path.expanduser('~/day4_trace')), 'LEAK: HOME'",
