@@ -10,20 +10,14 @@ import numpy as np
 from . import model as _model
 
 
-def _shared(payload_mass: float, actuation: bool) -> mujoco.MjModel:
-    return _model.shared_model(payload_mass=payload_mass, actuation=actuation)
-
-
 def fresh_model(payload_mass: float = 0.0, actuation: bool = False) -> mujoco.MjModel:
     """A private copy of the Panda model (student code may change options on it)."""
-    import copy
-
-    return copy.copy(_shared(float(payload_mass), bool(actuation)))
+    return _model.load_model(payload_mass=payload_mass, actuation=actuation)
 
 
 def shared_model(payload_mass: float = 0.0, actuation: bool = False) -> mujoco.MjModel:
     """The process's read-only Panda (no copy): for code that never changes the model."""
-    return _shared(float(payload_mass), bool(actuation))
+    return _model.shared_model(payload_mass=payload_mass, actuation=actuation)
 
 
 def unforwarded_data(m: mujoco.MjModel, q, qd=None, seed: int = 7) -> mujoco.MjData:
@@ -61,7 +55,7 @@ def decoy_q(m: mujoco.MjModel, seed: int = 7) -> np.ndarray:
 
 def random_q(rng: np.random.Generator, m: mujoco.MjModel | None = None, margin: float = 0.1) -> list[float]:
     """A uniformly random in-range configuration (arm and fingers), as a JSON-safe list."""
-    m = m or _shared(0.0, False)
+    m = m or _model.shared_model()
     lo, hi = m.jnt_range[:, 0], m.jnt_range[:, 1]
     span = hi - lo
     return list(map(float, rng.uniform(lo + margin * span, hi - margin * span)))

@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from day4 import manifest
+from day4.harness import forwarded_data
 from day4.model import load_model, shared_model
 
 # ---------------------------------------------------------------------------
@@ -24,14 +25,9 @@ from day4.model import load_model, shared_model
 # ---------------------------------------------------------------------------
 
 
-def state(m: mujoco.MjModel, q, qd=None) -> mujoco.MjData:
-    """A fresh ``MjData`` at (q, q̇) with position and velocity stages computed."""
-    d = mujoco.MjData(m)
-    d.qpos[:] = q
-    d.qvel[:] = 0.0 if qd is None else qd
-    mujoco.mj_fwdPosition(m, d)
-    mujoco.mj_fwdVelocity(m, d)
-    return d
+# A fresh ``MjData`` at (q, q̇) with position and velocity stages computed: the same set-up
+# the kernel gives a student's function.
+state = forwarded_data
 
 
 def gravity(m: mujoco.MjModel, q) -> np.ndarray:
@@ -321,7 +317,6 @@ def run_tracking(
     kp = lab.kp if kp is None else np.asarray(kp, float)
     kd = lab.kd if kd is None else np.asarray(kd, float)
     duration = ct.duration if duration is None else float(duration)
-    dof = lab.q_home.shape[0]
 
     m = _plant(payload_mass, False, lab.timestep)
     d = mujoco.MjData(m)
@@ -333,6 +328,31 @@ def run_tracking(
             cm.body_inertia[:] *= mass_scale
     cd = d if exact else mujoco.MjData(cm)
 
+    law = TRACKING_LAWS.get(controller)
+    if law is None:
+        raise ValueError(f"controller must be 'ct' or 'pdg', not {controller!r}")
+    return track(m, d, cm, cd, law, desired, kp=kp, kd=kd, damping_comp=damping_comp,
+                 duration=duration, start_on_trajectory=start_on_trajectory,
+                 clip_torque=clip_torque, stale_state=stale_state)
+
+
+# The controllers as tracking laws: τ(cm, cd, q_des, q̇_des, q̈_des, Kp, Kd, damping_comp).
+TRACKING_LAWS = {
+    "ct": computed_torque,
+    "pdg": lambda cm, cd, qdes, qddes, qdddes, kp, kd, damping_comp: pd_gravity(cm, cd, qdes, qddes, kp, kd),
+}
+
+
+def track(m: mujoco.MjModel, d: mujoco.MjData, cm: mujoco.MjModel, cd: mujoco.MjData, law, desired,
+          *, kp, kd, damping_comp: bool, duration: float, start_on_trajectory: bool = False,
+          clip_torque: bool = False, stale_state: bool = False) -> TrackingResult:
+    """The tracking loop: the plant (m, d) follows ``desired(t) → (q, q̇, q̈)`` under
+    ``law``, which sees the controller's model (cm, cd); ``cd is d`` when the controller's
+    model is the plant's. :func:`run_tracking` and the grader's mistake variants both run it.
+    """
+    lab, ct = manifest.lab(), manifest.computed_torque()
+    dof = lab.q_home.shape[0]
+    exact = cd is d
     q0, qd0, _ = desired(0.0)
     d.qpos[:dof] = q0
     d.qvel[:dof] = qd0 if start_on_trajectory else 0.0
@@ -351,12 +371,7 @@ def run_tracking(
             mujoco.mj_fwdPosition(cm, cd)
             mujoco.mj_fwdVelocity(cm, cd)
         qdes, qddes, qdddes = desired(t[k])
-        if controller == "ct":
-            tau = computed_torque(cm, cd, qdes, qddes, qdddes, kp, kd, damping_comp)
-        elif controller == "pdg":
-            tau = pd_gravity(cm, cd, qdes, qddes, kp, kd)
-        else:
-            raise ValueError(f"controller must be 'ct' or 'pdg', not {controller!r}")
+        tau = law(cm, cd, qdes, qddes, qdddes, kp, kd, damping_comp)
         taus[k] = tau
         if clip_torque:
             tau = np.clip(tau, -ct.torque_limit, ct.torque_limit)

@@ -272,12 +272,6 @@ def _ct_law(mistake: str | None = None):
     return law
 
 
-def _pdg_law(cm, cd, qdes, qddes, qdddes, kp, kd, damping_comp):
-    from .. import reference as R
-
-    return R.pd_gravity(cm, cd, qdes, qddes, kp, kd)
-
-
 def _desired(mistake: str | None = None):
     from .. import reference as R
 
@@ -300,14 +294,15 @@ def _track_variant(case: Case, *, law=None, desired=None, mass_scale_on_plant: b
     bit (a test checks), so each variant differs from it by its mistake alone."""
     from day4.model import load_model
 
-    lab, ct = manifest.lab(), manifest.computed_torque()
+    from .. import reference as R
+
+    lab = manifest.lab()
     kp, kd = np.asarray(case["kp"], float), np.asarray(case["kd"], float)
-    law = law or (_ct_law() if case["controller"] == "ct" else _pdg_law)
+    law = law or (_ct_law() if case["controller"] == "ct" else R.TRACKING_LAWS["pdg"])
     desired = desired or _desired()
     payload, scale = float(case["payload_mass"]), float(case["mass_scale"])
     plant_scale, ctrl_scale = (scale, 1.0) if mass_scale_on_plant else (1.0, scale)
     ctrl_payload = payload if payload_in_controller else 0.0
-    dof = lab.q_home.shape[0]
 
     m = load_model(payload_mass=payload)
     m.opt.timestep = lab.timestep
@@ -321,31 +316,10 @@ def _track_variant(case: Case, *, law=None, desired=None, mass_scale_on_plant: b
         cm.body_mass[:] *= ctrl_scale
         cm.body_inertia[:] *= ctrl_scale
     cd = d if exact else mujoco.MjData(cm)
-
-    q0, qd0, _ = desired(0.0)
-    d.qpos[:dof] = q0
-    d.qvel[:dof] = qd0 if case["start_on_trajectory"] else 0.0
-    mujoco.mj_forward(m, d)
-    n = int(round(float(case["duration"]) / lab.timestep))
-    t = np.arange(n) * lab.timestep
-    err = np.zeros((n, dof))
-    taus = np.zeros((n, dof))
-    for k in range(n):
-        mujoco.mj_step1(m, d)
-        if not exact:
-            cd.qpos[:] = d.qpos
-            cd.qvel[:] = d.qvel
-            mujoco.mj_fwdPosition(cm, cd)
-            mujoco.mj_fwdVelocity(cm, cd)
-        qdes, qddes, qdddes = desired(t[k])
-        tau = law(cm, cd, qdes, qddes, qdddes, kp, kd, case["damping_comp"])
-        taus[k] = tau
-        if case["clip_torque"]:
-            tau = np.clip(tau, -ct.torque_limit, ct.torque_limit)
-        d.qfrc_applied[:dof] = tau
-        mujoco.mj_step2(m, d)
-        err[k] = d.qpos[:dof] - desired(t[k] + lab.timestep)[0]
-    return t, err, taus
+    r = R.track(m, d, cm, cd, law, desired, kp=kp, kd=kd, damping_comp=case["damping_comp"],
+                duration=float(case["duration"]), start_on_trajectory=case["start_on_trajectory"],
+                clip_torque=case["clip_torque"])
+    return r.t, r.err, r.tau
 
 
 def _track_alternatives(case: Case, expected=None) -> Lazy:
