@@ -19,6 +19,11 @@ MAX_LINES = 64            # per Axes
 MAX_AXES = 16             # per figure
 
 
+def series_key(axes: int, line: int, xy: str) -> str:
+    """The name of one plotted line's x or y data in a savefig record's ``npz``."""
+    return f"a{axes}l{line}{xy}"
+
+
 def encode_arrays(arrays: dict[str, Any]) -> str:
     import numpy as np
 

@@ -68,17 +68,22 @@ class _PostImport:
         pass
 
 
-def _series(values) -> list[float] | None:
+def _series(values):
     import numpy as np
 
     try:
         a = np.asarray(values, dtype=float).ravel()
     except (TypeError, ValueError):
         return None
-    return a[: evidence.MAX_POINTS].tolist()
+    return a[: evidence.MAX_POINTS]
 
 
 def figure_record(fig, fname) -> dict:
+    """What the grader reads of a saved figure: per line its gid and label, and its data.
+
+    The data travel as one ``.npz`` (``a{axes}l{line}x`` / ``…y``, float64), not as JSON
+    lists: the lab figure plots ~34 000 points, which as JSON cost both processes ~30 ms.
+    """
     import hashlib
 
     target = None
@@ -90,15 +95,18 @@ def figure_record(fig, fname) -> dict:
     if target and os.path.isfile(target):
         with open(target, "rb") as f:
             digest = hashlib.sha256(f.read()).hexdigest()
-    axes = []
-    for ax in fig.axes[: evidence.MAX_AXES]:
+    axes, arrays = [], {}
+    for i, ax in enumerate(fig.axes[: evidence.MAX_AXES]):
         lines = []
-        for line in ax.get_lines()[: evidence.MAX_LINES]:
-            lines.append({"gid": line.get_gid(), "label": str(line.get_label())[:200],
-                          "x": _series(line.get_xdata(orig=True)),
-                          "y": _series(line.get_ydata(orig=True))})
+        for j, line in enumerate(ax.get_lines()[: evidence.MAX_LINES]):
+            for xy, values in (("x", line.get_xdata(orig=True)), ("y", line.get_ydata(orig=True))):
+                a = _series(values)
+                if a is not None:
+                    arrays[evidence.series_key(i, j, xy)] = a
+            lines.append({"gid": line.get_gid(), "label": str(line.get_label())[:200]})
         axes.append({"xscale": ax.get_xscale(), "yscale": ax.get_yscale(), "lines": lines})
-    return {"kind": "savefig", "path": target, "sha256": digest, "axes": axes}
+    return {"kind": "savefig", "path": target, "sha256": digest, "axes": axes,
+            "npz": evidence.encode_arrays(arrays)}
 
 
 def _hook_matplotlib(mod) -> None:

@@ -410,10 +410,17 @@ def _shared_actuated(path: str, payload_mass: float) -> mujoco.MjModel:
 def shared_model(*, payload_mass: float = 0.0, actuation: bool = False) -> mujoco.MjModel:
     """What :func:`load_model` returns, without the copy: the same object on every call.
 
-    For code that only reads the model (the grader's reference, setting up inputs): a copy
-    of the Panda is ~40 MB (its visual meshes) and takes ~15 ms, about a fifth of a
-    2 500-step simulation. Never change it; take :func:`load_model` to change options or
-    masses.
+    For code that only reads the model: a simulation loop (``mj_step`` and ``mj_forward``
+    read ``m`` and write only ``MjData``), the grader's reference, setting up inputs. A copy
+    of the Panda is ~40 MB (its visual meshes) and takes ~5–20 ms, up to a fifth of a
+    2 500-step simulation. Never change it (every later caller in the process would see the
+    change); take :func:`load_model` to change options or masses.
+
+    Example:
+        >>> shared_model() is shared_model()
+        True
+        >>> shared_model(payload_mass=0.5).nbody == shared_model().nbody + 1
+        True
     """
     info = find_scene()
     check_drift(info)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from day4.evidence import MAX_AXES, MAX_LINES, MAX_POINTS, MIME  # noqa: F401
+from day4.evidence import MAX_AXES, MAX_LINES, MAX_POINTS, MIME, series_key  # noqa: F401
 
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024      # one IOPub message (zmq MAXMSGSIZE)
 MAX_NPZ_BYTES = 48 * 1024 * 1024          # one probe's arrays, decoded
@@ -189,18 +189,13 @@ def probe_result(check: str, n_outputs: list[int], record: dict) -> ProbeResult:
 
 # --- savefig and metrics records ---------------------------------------------------------
 
-def _numbers(values: object) -> np.ndarray | None:
-    if not isinstance(values, list) or len(values) > MAX_POINTS:
-        return None
-    try:
-        a = np.asarray(values, dtype=float)
-    except (TypeError, ValueError):
-        return None
-    return a if a.ndim == 1 else None
+def _series(arrays: dict[str, np.ndarray], key: str) -> np.ndarray | None:
+    a = arrays.get(key)
+    return a if a is not None and a.ndim == 1 and a.size <= MAX_POINTS else None
 
 
 def savefig_record(record: dict) -> dict | None:
-    """A validated savefig record (x, y as arrays), or None."""
+    """A validated savefig record (each line's x, y as arrays from its ``npz``), or None."""
     path, sha = record.get("path"), record.get("sha256")
     if not isinstance(path, str) or len(path) > 4096:
         return None
@@ -209,19 +204,24 @@ def savefig_record(record: dict) -> dict | None:
     axes_in = record.get("axes")
     if not isinstance(axes_in, list) or len(axes_in) > MAX_AXES:
         return None
+    try:
+        arrays = decode_npz(record.get("npz", ""))
+    except BadEvidence:
+        return None
     axes = []
-    for ax in axes_in:
+    for i, ax in enumerate(axes_in):
         if not isinstance(ax, dict) or not isinstance(ax.get("lines"), list) or \
                 len(ax["lines"]) > MAX_LINES:
             return None
         lines = []
-        for line in ax["lines"]:
+        for j, line in enumerate(ax["lines"]):
             if not isinstance(line, dict):
                 return None
             gid = line.get("gid")
             lines.append({"gid": gid if isinstance(gid, str) and len(gid) <= 100 else None,
                           "label": str(line.get("label", ""))[:200],
-                          "x": _numbers(line.get("x")), "y": _numbers(line.get("y"))})
+                          "x": _series(arrays, series_key(i, j, "x")),
+                          "y": _series(arrays, series_key(i, j, "y"))})
         axes.append({"xscale": str(ax.get("xscale", ""))[:20], "yscale": str(ax.get("yscale", ""))[:20],
                      "lines": lines})
     return {"path": path, "sha256": sha, "axes": axes}

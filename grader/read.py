@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import stat
 from pathlib import Path
 
@@ -62,27 +63,26 @@ def read_bytes(path: Path, limit: int = MAX_FILE_BYTES) -> bytes:
         os.close(fd)
 
 
+# A JSON string (or one left open at the end of the text), escapes included; and a bracket.
+_JSON_STRING = re.compile(r'"[^"\\]*(?:\\[\s\S][^"\\]*)*(?:"|\\?\Z)')
+_BRACKET = re.compile(r"[\[\]{}]")
+
+
 def json_depth(text: str, limit: int = MAX_DEPTH) -> int:
-    """Maximum nesting of ``[``/``{`` outside strings, stopping early past ``limit``."""
+    """Maximum nesting of ``[``/``{`` outside strings, stopping early past ``limit``.
+
+    The strings go first (one regex pass), then only the brackets are walked: a lab
+    notebook with its outputs is ~0.7 MB, which a loop over every character takes 17 ms for.
+    """
     depth = best = 0
-    in_str = esc = False
-    for ch in text:
-        if in_str:
-            if esc:
-                esc = False
-            elif ch == "\\":
-                esc = True
-            elif ch == '"':
-                in_str = False
-        elif ch == '"':
-            in_str = True
-        elif ch in "[{":
+    for ch in _BRACKET.findall(_JSON_STRING.sub("", text)):
+        if ch in "[{":
             depth += 1
             if depth > best:
                 best = depth
                 if best > limit:
                     return best
-        elif ch in "]}":
+        else:
             depth -= 1
     return best
 

@@ -151,11 +151,14 @@ def pd_torque(q, qd, q_des, kp, kd) -> np.ndarray:
 # Two models: the **plant** (what is simulated, possibly carrying `payload_mass` kg at the hand)
 # and the **controller's model** (the nominal Panda). The gravity term must come from the
 # controller's model evaluated at the plant's current state — a real controller cannot know about
-# the payload. With no payload both are the same model, but keep them separate anyway.
+# the payload. With no payload both are the same model, but keep their `MjData` separate anyway.
 #
 # *How, in code (the idea; the exercise is yours):* the plant is
-# `model.load_model(payload_mass=payload_mass, actuation=actuation)` with its own `MjData`; the
-# controller's model is `model.load_model(actuation=actuation)` with a **second** `MjData`. Each
+# `model.shared_model(payload_mass=payload_mass, actuation=actuation)` with its own `MjData`; the
+# controller's model is `model.shared_model(actuation=actuation)` with a **second** `MjData`.
+# The loop only reads the models — the state lives in `MjData` — so the process's shared,
+# read-only models do; `model.load_model()` is for a model you change (a private copy of the
+# whole Panda, meshes included, made on every call). Each
 # step, after `mj_step1` on the plant, copy the plant's `qpos` and `qvel` into the controller's
 # `MjData`, call `mj_forward` on the controller's model, and ask `gravity_comp_torque` there.
 # The push is `d.xfrc_applied[hand, :3]` on the plant (zero it outside the window).
@@ -167,9 +170,10 @@ def run_controller(use_grav_comp: bool, push_force: float = 1.0, *, q_home=Q_HOM
 
     t: (n,) s, start time of each step; err: (n, 7) rad, q − q_home after each step.
     """
-    plant = model.load_model(payload_mass=payload_mass, actuation=actuation)
+    # read only (the state lives in MjData): the shared models, no copy per call
+    plant = model.shared_model(payload_mass=payload_mass, actuation=actuation)
     d = mujoco.MjData(plant)
-    ctrl = model.load_model(actuation=actuation)   # the controller's (nominal) model
+    ctrl = model.shared_model(actuation=actuation)   # the controller's (nominal) model
     cd = mujoco.MjData(ctrl)
     hand = mujoco.mj_name2id(plant, mujoco.mjtObj.mjOBJ_BODY, "hand")
     assert hand >= 0, "no body named 'hand'"

@@ -86,11 +86,16 @@ def _save_png(path: Path, blank: bool = False) -> dict:
 
 
 def _capture(path: Path, **lines) -> dict:
+    """A savefig record as the kernel sends it (``day4.kernel_boot.figure_record``)."""
+    from day4.evidence import encode_arrays, series_key
+
     data = lines or {"a": (T, np.abs(ERR[:, 1])), "b": (T, ERR[:, 3])}
+    arrays = {}
+    for j, (x, y) in enumerate(data.values()):
+        arrays[series_key(0, j, "x")], arrays[series_key(0, j, "y")] = x, y
     return {"path": str(path), "time": time.time(), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-            "axes": [{"xscale": "linear", "yscale": "log", "lines": [
-                {"gid": g, "label": g, "x": list(map(float, x)), "y": list(map(float, y))}
-                for g, (x, y) in data.items()]}]}
+            "axes": [{"xscale": "linear", "yscale": "log", "lines": [{"gid": g, "label": g} for g in data]}],
+            "npz": encode_arrays(arrays)}
 
 
 def test_figure_passes_with_the_right_series(ctx, tmp_path):

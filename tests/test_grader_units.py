@@ -320,15 +320,23 @@ def test_probe_in_process():
 
 
 def test_savefig_records_are_validated():
-    good = {"path": "/w/figures/f.png", "sha256": "a" * 64, "axes": [
-        {"xscale": "linear", "yscale": "log", "lines": [{"gid": "g", "label": "l", "x": [0, 1], "y": [1, 2]}]}]}
+    from day4.evidence import encode_arrays, series_key
+
+    npz = encode_arrays({series_key(0, 0, "x"): [0, 1], series_key(0, 0, "y"): [1, 2]})
+    good = {"path": "/w/figures/f.png", "sha256": "a" * 64, "npz": npz, "axes": [
+        {"xscale": "linear", "yscale": "log", "lines": [{"gid": "g", "label": "l"}]}]}
     r = ev.savefig_record(good)
     assert r["axes"][0]["lines"][0]["y"].tolist() == [1.0, 2.0]
     for bad in ({**good, "path": 3}, {**good, "sha256": "short"}, {**good, "axes": "x"},
-                {**good, "axes": [{"lines": [1]}]}, {**good, "axes": [{}] * 100}):
+                {**good, "axes": [{"lines": [1]}]}, {**good, "axes": [{}] * 100},
+                {**good, "npz": "not base64 !"}, {**good, "npz": 3}):
         assert ev.savefig_record(bad) is None
-    junk = {**good, "axes": [{"lines": [{"gid": "g", "x": ["a"], "y": [[1]]}]}]}
-    assert ev.savefig_record(junk)["axes"][0]["lines"][0]["x"] is None
+    # a 2-D "line", an over-long one and a missing one are dropped; the record stays
+    junk = encode_arrays({series_key(0, 0, "x"): np.zeros((2, 2)),
+                          series_key(0, 0, "y"): np.zeros(ev.MAX_POINTS + 1)})
+    line = ev.savefig_record({**good, "npz": junk})["axes"][0]["lines"][0]
+    assert line["x"] is None and line["y"] is None
+    assert ev.savefig_record({**good, "npz": ""})["axes"][0]["lines"][0]["x"] is None
 
 
 def test_work_files_are_read_without_following_symlinks(tmp_path):
@@ -489,3 +497,42 @@ def test_environment_reports_drift(tmp_path, monkeypatch, capsys):
         manifest.load.cache_clear()
         grade.environment.cache_clear()
     assert "drift" not in grade.environment()
+
+
+def _json_depth_by_character(text: str, limit: int) -> int:
+    """The plain definition json_depth must agree with: walk every character."""
+    depth = best = 0
+    in_str = esc = False
+    for ch in text:
+        if in_str:
+            if esc:
+                esc = False
+            elif ch == "\\":
+                esc = True
+            elif ch == '"':
+                in_str = False
+        elif ch == '"':
+            in_str = True
+        elif ch in "[{":
+            depth += 1
+            best = max(best, depth)
+            if best > limit:
+                return best
+        elif ch in "]}":
+            depth -= 1
+    return best
+
+
+def test_json_depth_agrees_with_the_character_walk():
+    """Strings (escaped quotes, a trailing backslash, one left open) hide their brackets."""
+    import random
+
+    from grader import read
+
+    rng = random.Random(4)
+    texts = [''.join(rng.choice('[]{}"\\a\n') for _ in range(rng.randint(0, 16))) for _ in range(20_000)]
+    texts += ['["a[[", {"b": "c\\"[[["}]', '"open [[[', '[[["x\\', ']]][[', "[" * 100 + "]" * 100,
+              (Path(__file__).resolve().parents[1] / "solutions" / "03_gravity_comp_lab.ipynb").read_text(encoding="utf-8")]
+    for text in texts:
+        for limit in (3, read.MAX_DEPTH):
+            assert read.json_depth(text, limit) == _json_depth_by_character(text, limit), (text[:60], limit)

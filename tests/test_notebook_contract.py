@@ -9,6 +9,7 @@ import pytest
 
 from grader.checks import registry
 from grader.checks.base import FunctionCheck
+from grader.evidence import savefig_record
 
 ROOT = Path(__file__).resolve().parent.parent
 NAMES = ["01_mj_rne", "02_mass_matrix", "03_gravity_comp_lab", "04_computed_torque"]
@@ -144,7 +145,7 @@ def _tracking_record(**extras):
     e_no, e_gc = rng.normal(0, 0.1, (2500, 7)), rng.normal(0, 1e-3, (2500, 7))
     e_gc[:900] = 0.0                                   # below the floor: drawn at 1e-12
     fig = plots.plot_tracking_error(t, e_no, e_gc, **extras)
-    rec = kernel_boot.figure_record(fig, None)
+    rec = savefig_record(kernel_boot.figure_record(fig, "/nowhere/f.png"))   # as the grader reads it
     plt.close(fig)
     return t, e_no, e_gc, rec
 
@@ -189,7 +190,7 @@ def test_computed_torque_figure_keeps_its_graded_series_with_extra_panels():
     e_ct, e_pdg, e_nd = (rng.normal(0, s, (2500, 7)) for s in (1e-4, 1e-2, 5e-3))
     fig = plots.plot_computed_torque(t, e_ct, e_pdg, err_nd=e_nd, q_des=rng.normal(size=(2500, 7)),
                                      tau=rng.normal(size=(2500, 7)), torque_limit=np.full(7, 12.0))
-    rec = kernel_boot.figure_record(fig, None)
+    rec = savefig_record(kernel_boot.figure_record(fig, "/nowhere/f.png"))   # as the grader reads it
     plt.close(fig)
     lines = [ln for ax in rec["axes"] for ln in ax["lines"]]
     gids = [ln["gid"] for ln in lines if isinstance(ln["gid"], str)]
@@ -200,6 +201,50 @@ def test_computed_torque_figure_keeps_its_graded_series_with_extra_panels():
             ln = next(ln for ln in lines if ln["gid"] == gid)
             assert np.allclose(ln["y"], e[:, j], rtol=0, atol=0)
     assert {"j2_nd", "qdes_j2", "tau_j6"} <= set(gids)
+
+
+@pytest.mark.parametrize("which", ["lab", "computed_torque"])
+def test_one_tight_layout_pass_lays_the_course_figures_out_as_the_default_two(which, monkeypatch):
+    """plots._finish runs TightLayoutEngine(rect=None): one pass over the labels' extents.
+    The default rect=(0, 0, 1, 1) makes a second pass; on both course figures (full set of
+    panels, a long title) it must land on exactly the same subplot parameters."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from matplotlib.layout_engine import TightLayoutEngine
+
+    from day4 import plots
+
+    rng = np.random.default_rng(2)
+    t = np.arange(2500) * 0.002
+    e = [rng.normal(0, s, (2500, 7)) for s in (0.1, 1e-3, 5e-3)]
+    title = "PD alone sags 86.8 mrad; gravity comp holds the pose (0.5 kg payload: 16.2× less error)"
+
+    def layout(engine) -> dict:
+        monkeypatch.setattr(plots, "TightLayoutEngine", engine)
+        if which == "lab":
+            fig = plots.plot_tracking_error(t, *e[:2], err_payload=e[2], sag_pred=np.full(7, -0.08),
+                                            payload_pred=np.full(7, -0.005), title=title)
+        else:
+            fig = plots.plot_computed_torque(t, *e[:2], err_nd=e[2], q_des=e[0], tau=100 * e[0],
+                                             torque_limit=np.full(7, 12.0), title=title)
+        pars = {k: getattr(fig.subplotpars, k) for k in ("left", "right", "bottom", "top", "wspace", "hspace")}
+        plt.close(fig)
+        return pars
+
+    calls = []
+
+    def two_pass(**kw):
+        calls.append(kw)
+        return TightLayoutEngine()          # the default rect: two passes
+
+    one = layout(TightLayoutEngine)
+    two = layout(two_pass)
+    assert calls, "plots._finish no longer uses TightLayoutEngine"
+    assert one == two
+    assert one["left"] > 0.02 and one["top"] < 0.97    # a real layout, not the defaults
 
 
 _RENDER_PROBE = """
@@ -334,3 +379,20 @@ def test_the_lab_skips_its_experiments_while_grading():
 
     tagged = [c for c in _code(_nb("03_gravity_comp_lab")) if SKIP_TAG in c.metadata.get("tags", [])]
     assert len(tagged) >= 5
+
+
+def test_plots_warm_up_leaves_no_figure_and_no_file(tmp_path, monkeypatch):
+    """The warm parent calls plots.warm_up() before forking kernels: a kernel must not see
+    an open pyplot figure (figure numbers start at 1) nor any file it wrote."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from day4 import plots
+
+    monkeypatch.chdir(tmp_path)
+    before = plt.get_fignums()
+    plots.warm_up()
+    assert plt.get_fignums() == before
+    assert list(tmp_path.iterdir()) == []

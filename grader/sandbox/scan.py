@@ -125,9 +125,11 @@ def scan_reference_use(sources: list[tuple[int, str]]) -> list[dict]:
     changed = True
     while changed:
         changed = False
-        for _, tree, _ in parsed:
+        found: dict[int, list] = {}   # id(top) → its hits; the last pass changes no set, so
+        for _, tree, _ in parsed:     # its hits are the final ones
             for top in tree.body if tree is not None else ():
-                if not node_hits(top, mod_aliases, fn_taint):
+                found[id(top)] = hits_here = node_hits(top, mod_aliases, fn_taint)
+                if not hits_here:
                     continue
                 if isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
                     if top.name not in fn_taint:
@@ -149,7 +151,7 @@ def scan_reference_use(sources: list[tuple[int, str]]) -> list[dict]:
             continue
         for top in tree.body:
             fname = top.name if isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) else None
-            for node, what in node_hits(top, mod_aliases, fn_taint):
+            for node, what in found[id(top)]:
                 hits.append({"cell": idx, "line": getattr(node, "lineno", 0), "what": what,
                              "function": fname})
     seen, out = set(), []

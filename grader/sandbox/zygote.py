@@ -2,8 +2,9 @@
 fresh sandboxed kernel per submission.
 
 ``python -I -m grader.sandbox.zygote SOCKET`` (started by :class:`grader.run.WarmParent`)
-imports ipykernel, zmq, IPython, numpy, mujoco, matplotlib (Agg) and the course runtime,
-loads the Panda once (filling the compiled-model cache), freezes the garbage collector's
+imports ipykernel (with its debugger), zmq, IPython, numpy, mujoco, matplotlib (Agg) and the
+course runtime, loads the Panda once (filling the compiled-model cache), draws one tiny
+figure (``day4.plots.warm_up``: fonts, mathtext, the PNG writer), freezes the garbage collector's
 view of those objects (so forked kernels keep sharing their pages), checks that it is still
 single-threaded, prints ``ready``, and serves a unix socket in a folder only the grader can
 reach. Each connection is one kernel:
@@ -32,7 +33,7 @@ import sys
 
 from . import launcher  # noqa: F401  (imported before the fork: the sandbox code is loaded)
 
-PRELOAD = ("ipykernel.kernelapp", "ipykernel.ipkernel", "IPython", "zmq", "tornado",
+PRELOAD = ("ipykernel.kernelapp", "ipykernel.ipkernel", "ipykernel.debugger", "IPython", "zmq", "tornado",
            "jupyter_client.session", "numpy", "mujoco", "matplotlib", "matplotlib.pyplot",
            "day4.manifest", "day4.model", "day4.harness", "day4.outputs", "day4.metrics",
            "day4.plots", "day4.selfcheck", "day4.probe", "day4.evidence", "day4.exercises",
@@ -54,6 +55,9 @@ def preload() -> None:
     from day4 import kernel_boot
 
     kernel_boot.keep_freed_memory()   # before the heap grows: every forked kernel inherits it
+    # ipykernel.debugger imports debugpy (~0.05 s a kernel otherwise), whose import-time check
+    # of frozen modules would print a warning to the log every kernel shares
+    os.environ.setdefault("PYDEVD_DISABLE_FILE_VALIDATION", "1")
 
     for name in PRELOAD:
         try:
@@ -65,6 +69,12 @@ def preload() -> None:
 
         model.load()
         model.load_model(payload_mass=manifest.lab().payload_mass)   # the lab's plant
+    except Exception:
+        pass
+    try:
+        from day4 import plots
+
+        plots.warm_up()   # fonts, mathtext, the PNG writer: loaded on a first figure
     except Exception:
         pass
     gc.collect()
