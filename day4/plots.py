@@ -5,17 +5,40 @@ HTML report for the reference figure. Pure plotting: no physics here.
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.layout_engine import TightLayoutEngine
+from matplotlib.ticker import FuncFormatter
 
 NO_GC = dict(color="C3", label="PD only")
 GC = dict(color="C0", label="PD + gravity comp")
 FLOOR = 1e-12  # rad: |e| below this is drawn at the floor of the log axis
 DPI = 120       # the saved figures: 1800 × 768 px for the lab figure
+
+
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def _decade_label(x: float, _pos=None) -> str:
+    """``10⁻¹²`` at an exact power of ten, nothing elsewhere: log-axis labels as plain text.
+
+    Matplotlib's default log labels are mathtext (``$10^{-12}$``), which costs the lab
+    figure a sixth of its drawing time; the superscript digits look the same.
+    """
+    if not x > 0:
+        return ""
+    e = round(math.log10(x))
+    return "10" + str(e).translate(_SUPERSCRIPT) if math.isclose(x, 10.0 ** e, rel_tol=1e-9) else ""
+
+
+def _log_y(ax, lo: float, hi: float) -> None:
+    ax.set_yscale("log")
+    ax.set_ylim(lo, hi)
+    ax.yaxis.set_major_formatter(FuncFormatter(_decade_label))
 
 
 def _finish(fig, axes, column_titles: tuple[str, ...], title: str, path,
@@ -110,8 +133,7 @@ def plot_tracking_error(
         for a in (ax, az):
             a.axvspan(t0, t1, color="0.5", alpha=0.18, lw=0, label=f"push [{t0:g}, {t1:g}) s")
             a.grid(alpha=0.3, which="both")
-        ax.set_yscale("log")
-        ax.set_ylim(FLOOR / 3, 1.0)
+        _log_y(ax, FLOOR / 3, 1.0)
         ax.set_ylabel(f"joint {j + 1}  |q − q_home| (rad)")
         az.set_ylabel(f"joint {j + 1}  change from pre-push (mrad)")
     if middle:
@@ -191,8 +213,7 @@ def plot_computed_torque(
             a.axvline(settle_time, color="0.4", ls=":", lw=1.2)
             a.grid(alpha=0.3, which="both")
         ax.axhline(0.0, color="0.3", lw=0.6)
-        al.set_yscale("log")
-        al.set_ylim(1e-7, 0.2)
+        _log_y(al, 1e-7, 0.2)
         ax.set_ylabel(f"joint {j + 1}  q − q_des (rad)")
         al.set_ylabel(f"joint {j + 1}  |q − q_des| (rad)")
     if top:
@@ -206,10 +227,10 @@ def plot_computed_torque(
 def warm_up() -> None:
     """Draw one tiny throwaway figure to load what a process's first figure pays for.
 
-    Fonts, the mathtext parser behind the log axes' 10⁻¹² labels and the PNG writer load
-    on first use (~0.05 s of the lab figure). The grader's warm parent calls this before it
-    forks kernels, so each kernel inherits them. No pyplot figure is created (figure
-    numbers stay as in a fresh process) and nothing is written.
+    Fonts, glyph caches and the PNG writer load on first use (~0.05 s of the lab figure).
+    The grader's warm parent calls this before it forks kernels, so each kernel inherits
+    them. No pyplot figure is created (figure numbers stay as in a fresh process) and
+    nothing is written.
     """
     import io
 
@@ -217,7 +238,8 @@ def warm_up() -> None:
 
     fig = Figure(figsize=(2, 2))
     ax = fig.subplots()
-    ax.semilogy([0.0, 1.0], [FLOOR, 1.0], label="|q − q_home|")
+    ax.plot([0.0, 1.0], [FLOOR, 1.0], label="|q − q_home|")
+    _log_y(ax, FLOOR / 3, 1.0)
     ax.legend(fontsize=9)
     ax.set_title("warm-up", fontsize=10)
     fig.suptitle("warm-up")

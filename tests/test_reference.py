@@ -90,6 +90,27 @@ def test_bias_is_gravity_plus_quadratic_velocity_term(m):
         np.testing.assert_allclose(c2, 4 * c1, atol=1e-11)
 
 
+@pytest.mark.parametrize("variant", [{}, {"payload_mass": 0.3}, {"actuation": True}])
+def test_bias_in_place_is_the_forward_stages_bias_bit_for_bit(variant):
+    """The lab reference's controller takes qfrc_bias from kinematics → comPos → comVel →
+    rne(flg_acc=0) instead of mj_fwdPosition + mj_fwdVelocity: exactly the same numbers,
+    at rest, moving, and in poses where the links collide."""
+    m = model.shared_model(**variant)
+    fast, full = mujoco.MjData(m), mujoco.MjData(m)
+    rng = np.random.default_rng(5)
+    colliding = 0
+    for i in range(60):
+        q = np.array(harness.random_q(rng, m, margin=0.0))
+        qd = np.zeros(m.nv) if i % 3 == 0 else rng.uniform(-3, 3, m.nv)
+        full.qpos[:], full.qvel[:] = q, qd
+        mujoco.mj_fwdPosition(m, full)
+        mujoco.mj_fwdVelocity(m, full)
+        fast.qpos[:], fast.qvel[:] = q, qd
+        np.testing.assert_array_equal(R.bias_in_place(m, fast), full.qfrc_bias)
+        colliding += full.ncon > 0
+    assert colliding >= 3, "no pose with contacts: the comparison would miss that case"
+
+
 def test_kinetic_energy_equals_mujoco_energy(m):
     me = model.load_model()
     me.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY

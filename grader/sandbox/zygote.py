@@ -4,7 +4,7 @@ fresh sandboxed kernel per submission.
 ``python -I -m grader.sandbox.zygote SOCKET`` (started by :class:`grader.run.WarmParent`)
 imports ipykernel (with its debugger), zmq, IPython, numpy, mujoco, matplotlib (Agg) and the
 course runtime, loads the Panda once (filling the compiled-model cache), draws one tiny
-figure (``day4.plots.warm_up``: fonts, mathtext, the PNG writer), freezes the garbage collector's
+figure (``day4.plots.warm_up``: fonts, the PNG writer), freezes the garbage collector's
 view of those objects (so forked kernels keep sharing their pages), checks that it is still
 single-threaded, prints ``ready``, and serves a unix socket in a folder only the grader can
 reach. Each connection is one kernel:
@@ -74,7 +74,7 @@ def preload() -> None:
     try:
         from day4 import plots
 
-        plots.warm_up()   # fonts, mathtext, the PNG writer: loaded on a first figure
+        plots.warm_up()   # fonts, glyph caches, the PNG writer: loaded on a first figure
     except Exception:
         pass
     gc.collect()
