@@ -44,7 +44,7 @@ from traitlets import default
 from day4 import probe as _probe
 
 from . import evidence as ev
-from .sandbox import policy
+from .sandbox import policy, warm_client
 
 KERNEL_ARGS = ["--HistoryManager.enabled=False", "--InteractiveShell.colors=nocolor"]
 WORK_FILES = {"figures": (".png",), "metrics": (".csv",)}   # what the judge may read back
@@ -295,7 +295,8 @@ class _Runner:
         # -I: these run as the grader; nothing in their cwd or environment may shadow them
         if warm is not None:
             self.evidence.timings["warm_parent_rss_mb"] = WarmParent.rss_mb() or 0.0
-            return [sys.executable, "-I", "-m", "grader.sandbox.warm_client", str(warm), str(cfg),
+            # the relay is standard library only: run its file without site (-S), one per kernel
+            return [sys.executable, "-I", "-S", str(Path(warm_client.__file__)), str(warm), str(cfg),
                     "--", *args], status
         return [sys.executable, "-I", "-m", "grader.sandbox.launcher", str(cfg), "--", *kernel], status
 

@@ -1,10 +1,11 @@
 """The kernel process jupyter_client sees for a warm kernel.
 
-``python -I -m grader.sandbox.warm_client SOCKET CONFIG -- KERNEL_ARGS...`` asks the warm
+``python -I -S .../grader/sandbox/warm_client.py SOCKET CONFIG -- KERNEL_ARGS...`` asks the warm
 parent (:mod:`grader.sandbox.zygote`) for a sandboxed kernel and stays alive as long as it
 runs: jupyter_client polls and kills *this* process, and the warm parent's child that owns
 the sandbox kills it the moment this connection closes (for any reason: exit, SIGKILL). Its
-exit status is the kernel's. Standard library only: it starts in a few milliseconds.
+exit status is the kernel's. Standard library only (it runs without site-packages): it
+starts in a few milliseconds, one per kernel.
 """
 from __future__ import annotations
 
