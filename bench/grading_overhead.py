@@ -237,11 +237,12 @@ class TreeSampler:
     """Polls a process and its descendants: RSS (the parent's peak, the largest process's,
     the tree's) and CPU time.
 
-    CPU: ``RUSAGE_CHILDREN`` counts only descendants that were waited for; a warm parent
-    that lets the kernel reap its children (``SIGCHLD`` ignored) hides theirs. So the
-    sampler also keeps the last CPU time (user + system, own) seen of every process of the
-    tree; their sum misses at most one poll interval per process (what it used after its last
-    sample). The batch reports the larger of the two totals.
+    CPU: ``RUSAGE_CHILDREN`` counts the descendants that were waited for. The grader waits
+    for every process it starts: the warm parent reaps its children and a sandbox's init
+    reaps its kernel (``tests/test_warm_kernels.py`` checks that a kernel's CPU arrives), so
+    that total is exact. The sampler also keeps the last CPU time (user + system, own) seen
+    of every process of the tree, a cross-check that misses what each process used after its
+    last sample; the batch reports the larger of the two totals.
     """
 
     def __init__(self, pid: int, interval: float = 0.05):

@@ -105,6 +105,10 @@ class _CappedClient(AsyncKernelClient):
     def _capped_context(self) -> zmq.asyncio.Context:
         ctx = zmq.asyncio.Context()
         ctx.setsockopt(zmq.MAXMSGSIZE, ev.MAX_MESSAGE_BYTES)
+        # the client connects before the kernel has bound its sockets; zmq retries every
+        # 100 ms by default, a wait with nothing to do on every kernel start
+        ctx.setsockopt(zmq.RECONNECT_IVL, 5)
+        ctx.setsockopt(zmq.RECONNECT_IVL_MAX, 200)   # then backing off, for a kernel that is gone
         return ctx
 
     async def wait_for_ready(self, timeout: float | None = None) -> None:

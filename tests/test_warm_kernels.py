@@ -77,3 +77,37 @@ def test_cold_and_warm_kernels_grade_alike(tmp_path):
     cold = grade.grade_notebook(nb, "s", grade.Options(seed=5, limits=cold_limits))
     assert [(c.id, c.passed) for c in warm.checks] == [(c.id, c.passed) for c in cold.checks]
     assert warm.score == cold.score == warm.max_score, (warm.errors, cold.errors)
+
+
+BURN = ("import time\n"
+        "t0 = time.process_time()\n"
+        "while time.process_time() - t0 < 1.5:\n"
+        "    sum(range(1000))")
+
+
+def _graded_cpu(folder: Path, cells: list[str]) -> tuple[float, str]:
+    """CPU seconds (user + system) the grader CLI's whole process tree was accounted for."""
+    import resource
+    import subprocess
+    import sys
+
+    _nb(folder / "class" / "s1" / "01_mj_rne.ipynb", cells)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    proc = subprocess.run([sys.executable, "-m", "grader", str(folder / "class"), "--quiet",
+                           "--json", str(folder / "r.json")],
+                          cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=300)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    report = (folder / "r.json").read_text() if (folder / "r.json").exists() else proc.stderr[-2000:]
+    assert "mount pid net" in report, f"graded outside the real sandbox: {report[-2000:]}"
+    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), report
+
+
+def test_a_warm_kernels_cpu_time_reaches_the_graders_accounts(tmp_path):
+    """The kernel is reaped by its sandbox's init (the launcher SIGTERMs init, init kills and
+    reaps the kernel) and every process above it is waited for: the CPU a notebook burns
+    shows in the RUSAGE_CHILDREN of whoever ran the grader — which is how `make bench`
+    counts CPU per submission. (A SIGKILLed init loses it: Linux empties the namespace.)"""
+    idle, _ = _graded_cpu(tmp_path / "idle", ["x = 1"])
+    burnt, _ = _graded_cpu(tmp_path / "burn", [BURN])
+    assert burnt - idle >= 1.2, (f"a cell burnt 1.5 s of CPU, but its grading was accounted only "
+                                 f"{burnt - idle:.2f} s more than an idle one ({idle:.2f} s)")

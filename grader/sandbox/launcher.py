@@ -420,7 +420,7 @@ def _wait(child: int, watch: int | None) -> int:
                 except OSError:
                     gone = True
                 if gone:
-                    _kill_quietly(child, signal.SIGKILL)
+                    _end(child, pidfd)
                     break
             if pidfd is not None and any(fd == pidfd for fd, _ in events):
                 break
@@ -443,6 +443,25 @@ def _wait(child: int, watch: int | None) -> int:
         except OSError:
             pass
     return code
+
+
+def _end(init: int, pidfd: int | None, grace: float = 1.0) -> None:
+    """End the sandbox through its init: on SIGTERM init kills the kernel and reaps it.
+
+    Reaped by init, the kernel's CPU time reaches this process's ``RUSAGE_CHILDREN`` and so
+    the grader's; when init is SIGKILLed, Linux empties the namespace itself and the time of
+    everything in it is lost to the accounts. SIGKILL after ``grace`` seconds all the same.
+    """
+    import select
+
+    _kill_quietly(init, signal.SIGTERM)
+    if pidfd is not None:
+        try:
+            if select.select([pidfd], [], [], grace)[0]:
+                return
+        except (OSError, ValueError):
+            pass
+    _kill_quietly(init, signal.SIGKILL)
 
 
 def _kill_quietly(pid: int, sig: int) -> None:

@@ -112,6 +112,16 @@ def _serve_one(conn: socket.socket) -> None:
     kernel_boot.run_forked(list(req["argv"]), {str(k): str(v) for k, v in cfg["env"].items()})
 
 
+def _reap_children(_signum=None, _frame=None) -> None:
+    while True:
+        try:
+            pid, _status = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            return
+
+
 def serve(path: str) -> None:
     preload()
     n = threads()
@@ -121,7 +131,10 @@ def serve(path: str) -> None:
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     listener.bind(path)
     listener.listen(16)
-    signal.signal(signal.SIGCHLD, signal.SIG_IGN)   # children are reaped by the kernel of Linux
+    # Reaped here, not left to the kernel of Linux (SIGCHLD ignored): a child that is waited
+    # for adds its CPU time, and its own waited-for children's, to this process's
+    # RUSAGE_CHILDREN, so the grader's process tree accounts for every kernel exactly.
+    signal.signal(signal.SIGCHLD, _reap_children)
     launcher._libc.prctl(launcher.PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     print("ready", flush=True)
     while True:
