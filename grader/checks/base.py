@@ -50,9 +50,10 @@ from day4.exercises.base import (  # noqa: F401  (re-exported: the grader's call
 
 # Hidden payload masses (kg) come from this grid, not a continuum: every payload is a model
 # compiled from XML (~0.5 s) and cached on disk (~40 MB), so a batch compiles each of these
-# once instead of once per submission. Five masses times the other random inputs (pose,
-# gains, push, duration) still leave nothing to memorise.
-HIDDEN_PAYLOADS = (0.1, 0.2, 0.3, 0.4, 0.5)
+# once instead of once per submission, and the grader's warm parent loads them all before it
+# forks kernels (a kernel would spend ~0.08 s reading and verifying one). Three masses times
+# the other random inputs (pose, gains, push, duration) still leave nothing to memorise.
+HIDDEN_PAYLOADS = (0.1, 0.3, 0.5)
 
 
 def hidden_payload(rng: np.random.Generator) -> float:

@@ -3,7 +3,8 @@ fresh sandboxed kernel per submission.
 
 ``python -I -m grader.sandbox.zygote SOCKET`` (started by :class:`grader.run.WarmParent`)
 imports ipykernel (with its debugger), zmq, IPython, numpy, mujoco, matplotlib (Agg) and the
-course runtime, loads the Panda once (filling the compiled-model cache), draws one tiny
+course runtime, loads the Panda and its payload variants once (the lab's and the hidden
+cases': filling the compiled-model cache), draws one tiny
 figure (``day4.plots.warm_up``: fonts, the PNG writer), freezes the garbage collector's
 view of those objects (so forked kernels keep sharing their pages), checks that it is still
 single-threaded, prints ``ready``, and serves a unix socket in a folder only the grader can
@@ -69,6 +70,10 @@ def preload() -> None:
 
         model.load()
         model.load_model(payload_mass=manifest.lab().payload_mass)   # the lab's plant
+        from grader.checks.base import HIDDEN_PAYLOADS
+
+        for mass in HIDDEN_PAYLOADS:   # the hidden cases' plants: no kernel reads one
+            model.shared_model(payload_mass=mass)
     except Exception:
         pass
     try:
