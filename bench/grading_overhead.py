@@ -16,6 +16,7 @@ On the same notebook (default ``solutions/03_gravity_comp_lab.ipynb``), in one r
    grader reports in ``timings`` (kernel_start, cells, probes, compare, …);
    then ``-j 2`` at N/2: a batch pays its start-up once (imports, a warm parent per worker),
    so the goals for a class of 100 come from the line through N/2 and N, not from N scaled;
+   each ``-j 2`` batch runs ``--batch-reps`` times (2), alternating, and the fastest counts;
    then 1 and 10 notebooks of the same assignment whose 25 cells compute nothing — the
    grader's own work per submission, without the notebook's;
 4. ``model.load()`` in a fresh interpreter: first load (empty cache) and cached load;
@@ -174,6 +175,11 @@ class Fit:
     def cpu_per_submission(self, n: int) -> float:
         """The CPU of a batch of ``n``, start-up included, divided by ``n``."""
         return self.cpu_start_s / n + self.cpu_each_s
+
+
+def fastest(runs: list["Batch"]) -> "Batch":
+    """The run with the shortest wall time (its CPU and stages with it)."""
+    return min(runs, key=lambda b: b.wall_s)
 
 
 def fit(small: "Batch", big: "Batch") -> Fit | None:
@@ -447,6 +453,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--n", type=int, default=int(os.environ.get("BENCH_N") or 20),
                     help="submissions per batch (default $BENCH_N or 20)")
     ap.add_argument("--reps", type=int, default=3, help="timed bare/graded runs of one lab (default 3)")
+    ap.add_argument("--batch-reps", type=int, default=2,
+                    help="runs of each -j 2 batch (N and N/2), the fastest kept (default 2)")
     ap.add_argument("--json", type=Path, metavar="FILE", help="also write every measurement as JSON")
     return ap
 
@@ -480,19 +488,26 @@ def main(argv: list[str] | None = None) -> int:
     batches: dict[int, Batch] = {}
     with tempfile.TemporaryDirectory(prefix="day4-bench-batch-") as tmp:
         folder = make_batch(nb, args.n, Path(tmp))
-        for jobs in (1, 2):
-            b = run_batch(folder, args.n, jobs, Path(tmp) / f"j{jobs}.json")
-            batches[jobs] = b
+        half_folder = make_batch(nb, args.n // 2, Path(tmp), "half-class") if args.n >= 4 else None
+        j2_runs, half_runs = [], []
+        # -j 1 once; -j 2 at N and, for the start-up a batch pays once, at N/2 (the line through
+        # both gives the class goals): each batch-reps times, alternating, the fastest kept — a
+        # busy neighbour only ever adds time, and one slow N/2 batch would tilt the line
+        for jobs, rep in [(1, 0)] + [(2, r) for r in range(args.batch_reps)]:
+            b = run_batch(folder, args.n, jobs, Path(tmp) / f"j{jobs}-{rep}.json")
+            batches.setdefault(jobs, b)
+            if jobs == 2:
+                j2_runs.append(b)
             print(f"  batch -j {jobs}: {b.wall_s:.1f} s for {args.n} ({b.per_submission_s:.2f} s each), "
                   f"exit {b.returncode}", flush=True)
             for f in failures(b.report)[:3]:
                 print(f"  ! {f}")
-        # the start-up a batch pays once: the same at half the size, then a line through both
-        half = None
-        if args.n >= 4:
-            half = run_batch(make_batch(nb, args.n // 2, Path(tmp), "half-class"), args.n // 2, 2,
-                             Path(tmp) / "half.json")
-            print(f"  batch -j 2: {half.wall_s:.1f} s for {half.n}", flush=True)
+            if jobs == 2 and half_folder is not None:
+                h = run_batch(half_folder, args.n // 2, 2, Path(tmp) / f"half-{rep}.json")
+                half_runs.append(h)
+                print(f"  batch -j 2: {h.wall_s:.1f} s for {h.n}", flush=True)
+        batches[2] = fastest(j2_runs)
+        half = fastest(half_runs) if half_runs else None
         # the grader's own share: the same assignment, notebooks that compute nothing (1 and 10)
         meta = json.loads(nb.read_text(encoding="utf-8")).get("metadata", {})
         assignment = (meta.get("day4") or {}).get("assignment") or nb.stem

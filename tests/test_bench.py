@@ -149,6 +149,18 @@ def test_a_line_through_two_batches_separates_start_up_from_each_submission(benc
     assert bench.fit(batch(10, 30.0, 25.0), batch(20, 28.0, 45.0)) is None   # noise: no line
 
 
+def test_the_fastest_of_repeated_batches_counts(bench):
+    """A slow N/2 batch (a busy neighbour) would tilt the line; of the repeats, the fastest
+    run is kept, with its own CPU."""
+    def batch(wall, cpu):
+        return bench.Batch(jobs=2, n=10, wall_s=wall, cpu_s=cpu, parent_peak_mb=1, tree_peak_mb=1,
+                           process_peak_mb=1, stages={}, report={}, returncode=0)
+
+    runs = [batch(16.3, 30.0), batch(12.5, 24.0), batch(13.0, 23.0)]
+    assert bench.fastest(runs) is runs[1]
+    assert bench.build_parser().parse_args([]).batch_reps == 2
+
+
 def test_n_from_flag_or_env(bench, monkeypatch):
     monkeypatch.delenv("BENCH_N", raising=False)
     assert bench.build_parser().parse_args([]).n == 20

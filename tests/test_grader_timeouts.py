@@ -68,7 +68,7 @@ def test_probe_timeout_fails_only_that_check(reports):
 FORK_MEMORY = '''\
 import os, time
 pids = []
-for _ in range(4):
+for _ in range(5):
     pid = os.fork()
     if pid == 0:
         block = bytearray(450 * 1024 * 1024)      # each under the per-process limit
@@ -81,7 +81,11 @@ time.sleep(30)'''
 
 
 def test_many_processes_together_over_the_memory_limit_are_stopped(tmp_path):
-    """RLIMIT_AS bounds each process; the grader's watch bounds all of the kernel's together."""
+    """RLIMIT_AS bounds each process; the grader's watch bounds all of the kernel's together.
+
+    Five children of 450 MB each: every one stays under the per-process address-space limit
+    (the kernel's own ~1.2 GB of address space, most of it the warm parent's shared pages,
+    plus its block), all of them together are far over it."""
     import nbformat
 
     from grader import grade
@@ -93,9 +97,9 @@ def test_many_processes_together_over_the_memory_limit_are_stopped(tmp_path):
     p.parent.mkdir()
     p.write_text(nbformat.writes(nb))
     opts = grade.Options(seed=1)
-    opts.limits.memory_mb = 1500
+    opts.limits.memory_mb = 2500
     opts.limits.cell_timeout = 40
     r = grade.grade_notebook(p, "s", opts)
     assert r.grader_error is None, r.errors
     died = [e for e in r.cell_errors if e["kind"] == "died"]
-    assert died and "used" in died[0]["evalue"] and "limit 1500 MB" in died[0]["evalue"], r.cell_errors
+    assert died and "used" in died[0]["evalue"] and "limit 2500 MB" in died[0]["evalue"], r.cell_errors
