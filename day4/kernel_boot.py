@@ -68,7 +68,8 @@ class _PostImport:
         pass
 
 
-def _series(values):
+def _series(values) -> "np.ndarray | None":
+    """A plotted line's data as float64, at most ``MAX_POINTS`` of it; None if not numbers."""
     import numpy as np
 
     try:
