@@ -172,9 +172,10 @@ def keep_freed_memory() -> bool:
     """Let glibc's malloc reuse freed memory instead of unmapping it (True when it could).
 
     A copy of the Panda model (``model.load_model``, ~40 MB) otherwise lands in fresh
-    ``mmap`` pages every time, and faulting them in is two thirds of its ~15 ms; a lab run
-    copies two models per simulation. With ``mmap`` off and a high trim threshold the freed
-    block is reused (~5 ms). The kernel's peak memory is unchanged; it just keeps it.
+    ``mmap`` pages every time, and faulting them in is two thirds of its ~15 ms; a lab
+    notebook and the probe copy one for each fresh model they ask for. With ``mmap`` off and
+    a high trim threshold the freed block is reused (~5 ms). The kernel's peak memory is
+    unchanged; it just keeps it.
     """
     import ctypes
 

@@ -136,7 +136,8 @@ CACHE_ENV = "DAY4_MODEL_CACHE"
 # Bump whenever the key, the entry layout or the code that builds a variant changes.
 CACHE_FORMAT = 1
 # Entries (~40 MB each) kept besides the two the lab always uses (nominal, the manifest's
-# payload): room for the grader's five hidden payload masses and a few of a user's own.
+# payload): room for the grader's hidden payload masses (grader.checks.base.HIDDEN_PAYLOADS)
+# and a few of a user's own.
 CACHE_MAX_EXTRA = 8
 
 _log = logging.getLogger(__name__)

@@ -146,7 +146,7 @@ def _ke_alternatives(case: Case, expected=None) -> Lazy:
 
 
 def _potential(case: Case) -> np.ndarray:
-    m = harness.fresh_model()   # changed below
+    m = harness.fresh_model()   # a private copy: energy is switched on in it
     m.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
     d = mujoco.MjData(m)
     d.qpos[:], d.qvel[:] = case["q"], case["qd"]
