@@ -81,7 +81,7 @@ def test_cold_and_warm_kernels_grade_alike(tmp_path):
 
 BURN = ("import time\n"
         "t0 = time.process_time()\n"
-        "while time.process_time() - t0 < 1.5:\n"
+        "while time.process_time() - t0 < 5.0:\n"
         "    sum(range(1000))")
 
 
@@ -109,5 +109,7 @@ def test_a_warm_kernels_cpu_time_reaches_the_graders_accounts(tmp_path):
     counts CPU per submission. (A SIGKILLed init loses it: Linux empties the namespace.)"""
     idle, _ = _graded_cpu(tmp_path / "idle", ["x = 1"])
     burnt, _ = _graded_cpu(tmp_path / "burn", [BURN])
-    assert burnt - idle >= 1.2, (f"a cell burnt 1.5 s of CPU, but its grading was accounted only "
+    # the two gradings' other costs (a warm parent each, ~3 s) differ by up to ~0.6 s between
+    # runs; the old SIGKILL shutdown accounted ~0.4 s of the burn
+    assert burnt - idle >= 3.5, (f"a cell burnt 5 s of CPU, but its grading was accounted only "
                                  f"{burnt - idle:.2f} s more than an idle one ({idle:.2f} s)")
