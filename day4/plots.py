@@ -57,10 +57,26 @@ def _finish(fig, axes, column_titles: tuple[str, ...], title: str, path,
     # draws the whole figure twice (a dry run to redo the layout), a third of the lab's plot.
     # rect=None: one pass over every label's extent instead of the default rect's two; the
     # second pass only re-derives the margins the first found (tests: identical layout).
-    TightLayoutEngine(rect=None).execute(fig)
-    if path is not None:
-        fig.savefig(path, dpi=DPI)
+    if path is None:
+        TightLayoutEngine(rect=None).execute(fig)
+        return fig
+    # Laid out at the dpi the file is saved at, savefig draws with the layout's own renderer
+    # and reuses every label's measured extent (~0.015 s of the lab figure's ~0.4).
+    shown = fig.dpi
+    fig.set_dpi(DPI)
+    try:
+        TightLayoutEngine(rect=None).execute(fig)
+        fig.savefig(path, dpi=DPI, **_png_options(path))
+    finally:
+        fig.set_dpi(shown)
     return fig
+
+
+def _png_options(path) -> dict:
+    """zlib level 1 for a PNG: ~0.02 s less per lab figure than PIL's default 6, ~7 % larger."""
+    if isinstance(path, (str, Path)) and str(path).lower().endswith(".png"):
+        return {"pil_kwargs": {"compress_level": 1}}
+    return {}
 
 
 PAYLOAD = dict(color="C1", label="PD + gravity comp, unmodeled payload")

@@ -151,10 +151,10 @@ def defined_functions(nb) -> dict[str, int]:
     out: dict[str, int] = {}
     for idx, src in code_sources(nb):
         try:
-            tree = ast.parse(scan._strip_magics(src))
-        except (SyntaxError, ValueError):
+            tree = scan.parse_cell(src)
+        except (RecursionError, MemoryError):
             continue
-        for node in tree.body:
+        for node in tree.body if tree is not None else ():
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 out[node.name] = idx
     return out

@@ -95,11 +95,11 @@ def syntax_depth(src: str) -> int:
     from .sandbox import scan
 
     try:
-        tree = ast.parse(scan._strip_magics(src))
-    except (SyntaxError, ValueError):
-        return 0
+        tree = scan.parse_cell(src)
     except (RecursionError, MemoryError):
         return MAX_SYNTAX_DEPTH + 1
+    if tree is None:
+        return 0
     best, stack = 0, [(tree, 1)]
     while stack:
         node, d = stack.pop()
@@ -160,6 +160,9 @@ def parse(raw: bytes, name: str) -> tuple[nbformat.NotebookNode, str]:
         ctype = c.get("cell_type") if c.get("cell_type") in ("code", "markdown", "raw") else "raw"
         meta = c.get("metadata") if isinstance(c.get("metadata"), dict) else {}
         meta = {k: v for k, v in meta.items() if k in ("tags", "day4")}  # nothing else is used
+        if "tags" in meta:   # the schema's form (unique strings), whatever the file said
+            tags = meta["tags"] if isinstance(meta["tags"], list) else []
+            meta["tags"] = list(dict.fromkeys(t for t in tags if isinstance(t, str)))
         if ctype == "code":
             if len(src) > MAX_CELL_CODE:
                 raise NotebookError(f"{name}: code cell {i + 1} has {len(src)} characters "
@@ -170,15 +173,28 @@ def parse(raw: bytes, name: str) -> tuple[nbformat.NotebookNode, str]:
             if syntax_depth(src) > MAX_SYNTAX_DEPTH:
                 raise NotebookError(f"{name}: code cell {i + 1} nests its code deeper than "
                                     f"{MAX_SYNTAX_DEPTH} levels — not an exercise solution")
-            cells.append(nbformat.v4.new_code_cell(src, metadata=meta))
+            cells.append(_cell("code", src, meta, execution_count=None, outputs=[]))
         elif ctype == "markdown":
-            cells.append(nbformat.v4.new_markdown_cell(src, metadata=meta))
+            cells.append(_cell("markdown", src, meta))
         else:
-            cells.append(nbformat.v4.new_raw_cell(src, metadata=meta))
+            cells.append(_cell("raw", src, meta))
     meta = data.get("metadata") if isinstance(data.get("metadata"), dict) else {}
     day4 = meta.get("day4") if isinstance(meta.get("day4"), dict) else {}
     nb = nbformat.v4.new_notebook(cells=cells, metadata={"day4": day4} if day4 else {})
-    return nb, nbformat.writes(nb)
+    try:
+        nbformat.validate(nb)   # once for the whole notebook (per cell cost 10 ms a lab)
+    except nbformat.ValidationError as exc:
+        raise NotebookError(f"{name}: its cells do not form a valid notebook "
+                            f"({str(exc).splitlines()[0][:200]})") from None
+    return nb, nbformat.v4.writes_json(nb)   # validated just above
+
+
+def _cell(kind: str, source: str, metadata: dict, **fields) -> nbformat.NotebookNode:
+    """A fresh cell, as ``nbformat.v4.new_*_cell`` makes it, without its validation."""
+    from nbformat.corpus.words import generate_corpus_id
+
+    return nbformat.NotebookNode(id=generate_corpus_id(), cell_type=kind, source=source,
+                                 metadata=nbformat.NotebookNode(metadata), **fields)
 
 
 def assignment_named(nb, path: Path) -> str:

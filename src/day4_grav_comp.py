@@ -315,7 +315,7 @@ print(f"seed: ~{SEED_IMPROVEMENT:g}× improvement (quoted; Common failures runs 
 # > `Q_HOME` with `mj_jac` on the plant's model.
 
 pm = LAB.payload_mass
-plant = model.load_model(payload_mass=pm)               # the heavier robot: the plant only
+plant = model.shared_model(payload_mass=pm)             # the heavier robot (read only): the plant
 dp = mujoco.MjData(plant)
 dp.qpos[:7] = Q_HOME
 mujoco.mj_forward(plant, dp)

@@ -121,6 +121,41 @@ def test_load_model_returns_independent_copies(nominal):
     assert model.load_model().opt.timestep == nominal.opt.timestep == manifest.lab().timestep
 
 
+def _same_model(a: mujoco.MjModel, b: mujoco.MjModel) -> bool:
+    import numpy as np
+
+    arrays = [n for n in dir(a) if not n.startswith("_") and isinstance(getattr(a, n, None), np.ndarray)]
+    assert len(arrays) > 100
+    return all(np.array_equal(getattr(a, n), getattr(b, n)) for n in arrays) and \
+        a.opt.timestep == b.opt.timestep and a.opt.disableflags == b.opt.disableflags
+
+
+def test_stocked_copies_are_handed_out_once_each_and_equal_fresh_copies(monkeypatch):
+    """model.stock_copies (the warm parent's, before it forks): load_model() hands out each
+    stocked copy once, then copies again; a stocked copy is what a fresh copy would be."""
+    monkeypatch.setattr(model, "_spares", {})
+    fresh = model.load_model()
+    model.stock_copies(2)
+    key = next(iter(model._spares))
+    stocked = list(model._spares[key])
+    a, b = model.load_model(), model.load_model(actuation=True)
+    assert {id(a), id(b)} == {id(m) for m in stocked}
+    assert model._spares[key] == []
+    c = model.load_model()
+    assert all(c is not m for m in stocked) and c is not model.shared_model()
+    assert _same_model(a, fresh) and _same_model(c, fresh)
+    assert not b.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_ACTUATION   # actuation=True still applies
+    a.opt.timestep = 0.01                                                  # a copy, not the shared model
+    assert model.shared_model().opt.timestep == manifest.lab().timestep
+    d1, d2 = mujoco.MjData(a), mujoco.MjData(fresh)
+    a.opt.timestep = fresh.opt.timestep
+    for d in (d1, d2):
+        d.qpos[:7] = manifest.lab().q_home
+        for _ in range(200):
+            mujoco.mj_step(a if d is d1 else fresh, d)
+    assert (d1.qpos == d2.qpos).all() and (d1.qvel == d2.qvel).all()
+
+
 def test_payload_model_has_one_more_body_with_the_payload_mass(nominal):
     mass = manifest.lab().payload_mass
     heavy = model.load_model(payload_mass=mass)

@@ -47,35 +47,38 @@ def scan_reference_use(sources: list[tuple[int, str]]) -> list[dict]:
         except Exception:
             return type(node).__name__
 
-    parsed = []
-    for idx, src in sources:
-        try:
-            tree = ast.parse(_strip_magics(src))
-        except (SyntaxError, ValueError):
-            tree = None
-        parsed.append((idx, tree, src))
+    parsed = [(idx, parse_cell(src), src) for idx, src in sources]
+    walked: dict[int, list] = {}
 
-    def locals_of(top) -> set[str]:
+    def nodes_of(top) -> list:
+        """Every node under a top-level statement, walked once for all the passes below."""
+        nodes = walked.get(id(top))
+        if nodes is None:
+            nodes = walked[id(top)] = list(ast.walk(top))
+        return nodes
+
+    def locals_of(top, nodes: list) -> set[str]:
         """Names local to a top-level def (parameters, assignments): they shadow globals."""
         if not isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef)):
             return set()
         a = top.args
         names = {x.arg for x in a.posonlyargs + a.args + a.kwonlyargs}
         names |= {x.arg for x in (a.vararg, a.kwarg) if x is not None}
-        declared = {n for g in ast.walk(top) if isinstance(g, (ast.Global, ast.Nonlocal)) for n in g.names}
-        for n in ast.walk(top):
+        declared = {n for g in nodes if isinstance(g, (ast.Global, ast.Nonlocal)) for n in g.names}
+        for n in nodes:
             if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store):
                 names.add(n.id)
         return names - declared
 
     def node_hits(top, mod_aliases: set[str], fn_taint: set[str]) -> list:
         """(node, what) for every reference use inside the top-level statement ``top``."""
-        local = locals_of(top)
+        nodes = nodes_of(top)
+        local = locals_of(top, nodes)
         is_def = isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
-        docstrings = {id(n.value) for n in ast.walk(top)
+        docstrings = {id(n.value) for n in nodes
                       if isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant)}
         call_strings = set()
-        for n in ast.walk(top):
+        for n in nodes:
             if isinstance(n, ast.Call):
                 name = n.func.id if isinstance(n.func, ast.Name) else getattr(n.func, "attr", "")
                 if name not in quiet_calls:
@@ -86,7 +89,7 @@ def scan_reference_use(sources: list[tuple[int, str]]) -> list[dict]:
                 for m in ast.walk(n.value):
                     call_strings.add(id(m))   # a path or module name kept for later use
         out = []
-        for node in ast.walk(top):
+        for node in nodes:
             what = None
             if isinstance(node, ast.Import) and any(is_ref(a.name) for a in node.names):
                 what = text_of(node)
@@ -110,7 +113,7 @@ def scan_reference_use(sources: list[tuple[int, str]]) -> list[dict]:
 
     def bound_names(top) -> set[str]:
         names = set()
-        for n in ast.walk(top):
+        for n in nodes_of(top):
             if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store):
                 names.add(n.id)
             elif isinstance(n, ast.alias):
@@ -163,6 +166,27 @@ def scan_reference_use(sources: list[tuple[int, str]]) -> list[dict]:
     return out
 
 
+@functools.lru_cache(maxsize=256)
+def _parse(src: str) -> tuple[ast.Module | None, type[BaseException] | None]:
+    try:
+        return ast.parse(_strip_magics(src)), None
+    except (SyntaxError, ValueError, RecursionError, MemoryError) as exc:
+        return None, type(exc)
+
+
+def parse_cell(src: str) -> ast.Module | None:
+    """The cell's syntax tree (magics as ``pass``), or None when it does not parse.
+
+    One parse per distinct source, shared by the reader's depth check and the scans below
+    (a notebook's cells were parsed four times). The tree is shared: never change it.
+    Raises RecursionError or MemoryError for code too deep to parse.
+    """
+    tree, err = _parse(src)
+    if err is not None and err in (RecursionError, MemoryError):
+        raise err("the cell nests its code too deeply to parse")
+    return tree
+
+
 def _strip_magics(src: str) -> str:
     """IPython ``%magic`` / ``!shell`` lines become ``pass`` so the cell still parses."""
     lines = []
@@ -202,9 +226,8 @@ def copied_reference(sources: list[tuple[int, str]]) -> list[dict]:
     prints = _reference_prints()
     hits = []
     for idx, src in sources:
-        try:
-            tree = ast.parse(_strip_magics(src))
-        except (SyntaxError, ValueError):
+        tree = parse_cell(src)
+        if tree is None:
             continue
         # code pasted as a string (for exec) is code too: parse long string constants
         trees = [(tree, None)]

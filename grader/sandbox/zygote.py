@@ -38,7 +38,15 @@ PRELOAD = ("ipykernel.kernelapp", "ipykernel.ipkernel", "ipykernel.debugger", "I
            "jupyter_client.session", "numpy", "mujoco", "matplotlib", "matplotlib.pyplot",
            "day4.manifest", "day4.model", "day4.harness", "day4.outputs", "day4.metrics",
            "day4.plots", "day4.selfcheck", "day4.probe", "day4.evidence", "day4.exercises",
-           "day4.kernel_boot")
+           "day4.exercises.a01", "day4.exercises.a02", "day4.exercises.a03", "day4.exercises.a04",
+           "day4.callmemo", "day4.kernel_boot",
+           # what a kernel's start and first cells import otherwise (ipykernel's debugger hooks,
+           # IPython's inspector and store magic, psutil for the local interfaces, the asyncio
+           # bridge; savez's zip names): ~0.03 s of every kernel
+           "pdb", "IPython.core.debugger", "IPython.core.completerlib", "IPython.core.oinspect",
+           "IPython.core.logger", "IPython.extensions.storemagic", "psutil", "faulthandler",
+           "tornado.platform.asyncio", "importlib.readers", "importlib.resources.readers", "zmq.utils.garbage",
+           "encodings.cp437")
 
 
 def threads() -> int:
@@ -74,6 +82,9 @@ def preload() -> None:
 
         for mass in HIDDEN_PAYLOADS:   # the hidden cases' plants: no kernel reads one
             model.shared_model(payload_mass=mass)
+        # a kernel's first load_model() (a lab notebook's `m`): shared pages, not 40 MB of new
+        # ones (~25 ms); one copy, as the warm parent's memory budget allows
+        model.stock_copies(1)
     except Exception:
         pass
     try:
