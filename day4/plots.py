@@ -57,18 +57,21 @@ def _finish(fig, axes, column_titles: tuple[str, ...], title: str, path,
     # draws the whole figure twice (a dry run to redo the layout), a third of the lab's plot.
     # rect=None: one pass over every label's extent instead of the default rect's two; the
     # second pass only re-derives the margins the first found (tests: identical layout).
-    if path is None:
-        TightLayoutEngine(rect=None).execute(fig)
-        return fig
-    # Laid out at the dpi the file is saved at, savefig draws with the layout's own renderer
-    # and reuses every label's measured extent (~0.015 s of the lab figure's ~0.4).
-    shown = fig.dpi
-    fig.set_dpi(DPI)
-    try:
-        TightLayoutEngine(rect=None).execute(fig)
-        fig.savefig(path, dpi=DPI, **_png_options(path))
-    finally:
-        fig.set_dpi(shown)
+    # Text laid out and drawn without FreeType's hinting (as matplotlib's own test images
+    # are): a tenth of the lab figure's time, and at 120 dpi the glyphs look the same.
+    with matplotlib.rc_context({"text.hinting": "no_hinting"}):
+        if path is None:
+            TightLayoutEngine(rect=None).execute(fig)
+            return fig
+        # Laid out at the dpi the file is saved at, savefig draws with the layout's own
+        # renderer and reuses every label's measured extent (~0.015 s of the lab figure).
+        shown = fig.dpi
+        fig.set_dpi(DPI)
+        try:
+            TightLayoutEngine(rect=None).execute(fig)
+            fig.savefig(path, dpi=DPI, **_png_options(path))
+        finally:
+            fig.set_dpi(shown)
     return fig
 
 

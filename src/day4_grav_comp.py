@@ -73,11 +73,12 @@ print("KP =", KP, " KD =", KD)
 #
 # We write our own torques into `d.qfrc_applied`, so we disable actuation entirely with the
 # `mjDSBL_ACTUATION` flag. `model.load_model()` does that by default; `actuation=True` keeps them.
+# The servos stay in the model (the next cell prints their gains from `m`): the flag only stops
+# MuJoCo from applying them.
 
-servo = model.load_model(actuation=True)
-print("actuators:", servo.nu, "| servo stiffness kp (N·m/rad):", servo.actuator_gainprm[:7, 0])
-print("force range joints 1-7 (N·m):", servo.actuator_forcerange[:7, 1])
 m = model.load_model()                     # servos off: the model for the whole lab
+print("actuators:", m.nu, "| servo stiffness kp (N·m/rad):", m.actuator_gainprm[:7, 0])
+print("force range joints 1-7 (N·m):", m.actuator_forcerange[:7, 1])
 off = bool(m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_ACTUATION)
 print("actuation disabled in m:", off, "| timestep:", m.opt.timestep, "s")
 
