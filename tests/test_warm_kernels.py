@@ -23,6 +23,7 @@ LEAVE = [
     "np._day4_trace = 1\n"
     "day4.model._day4_trace = 1\n"
     "day4.model.shared_model().body_mass[:] = 0.0\n"     # the warm parent's preloaded Panda
+    "day4.model.load_model().body_mass[:] = 0.0\n"       # …and the copy it stocked for load_model
     "os.environ['DAY4_TRACE'] = '1'\n"
     "open('/tmp/day4_trace', 'w').write('x')\n"
     "open(os.path.expanduser('~/day4_trace'), 'w').write('x')",
@@ -33,6 +34,7 @@ CHECK = [
     "assert not hasattr(np, '_day4_trace') and np.zeros(2).shape == (2,), 'LEAK: numpy'",
     "assert not hasattr(day4.model, '_day4_trace'), 'LEAK: module global'",
     "assert day4.model.shared_model().body_mass.sum() > 10, 'LEAK: shared model'",
+    "assert day4.model.load_model().body_mass.sum() > 10, 'LEAK: stocked model copy'",
     "assert 'DAY4_TRACE' not in os.environ, 'LEAK: environment'",
     "assert not os.path.exists('/tmp/day4_trace'), 'LEAK: /tmp'",
     "assert not os.path.exists(os.path.expanduser('~/day4_trace')), 'LEAK: HOME'",
@@ -113,3 +115,35 @@ def test_a_warm_kernels_cpu_time_reaches_the_graders_accounts(tmp_path):
     # runs; the old SIGKILL shutdown accounted ~0.4 s of the burn
     assert burnt - idle >= 3.5, (f"a cell burnt 5 s of CPU, but its grading was accounted only "
                                  f"{burnt - idle:.2f} s more than an idle one ({idle:.2f} s)")
+
+
+def test_the_warm_parent_reads_the_graders_model_cache(monkeypatch, tmp_path):
+    """$DAY4_MODEL_CACHE (or $XDG_CACHE_HOME) chooses the cache for the grader and its kernels;
+    the warm parent, which loads the models the kernels use, must be given the same folder."""
+    import io
+    import subprocess
+
+    seen = {}
+
+    class Ready:
+        stdout, pid = io.BytesIO(b"ready\n"), 0
+
+        def poll(self):
+            return None
+
+        def kill(self):
+            pass
+
+        def wait(self):
+            return 0
+
+    def popen(cmd, **kw):
+        seen.update(kw["env"])
+        return Ready()
+
+    monkeypatch.setenv("DAY4_MODEL_CACHE", str(tmp_path / "models"))
+    for name, value in (("_proc", None), ("_socket", None), ("_failed", "")):
+        monkeypatch.setattr(run.WarmParent, name, value)
+    monkeypatch.setattr(subprocess, "Popen", popen)
+    assert run.WarmParent.get() is not None
+    assert seen["DAY4_MODEL_CACHE"] == str(tmp_path / "models")
