@@ -345,3 +345,33 @@ def test_selfcheck_without_public_data_says_so_in_one_line(monkeypatch, tmp_path
     monkeypatch.setattr(P, "load", lambda: read(tmp_path / "missing.json", tmp_path / "missing.npz"))
     v = selfcheck.run("rne_bias", lambda m, d: None)
     assert len(v) == 1 and not v[0].passed and "make release" in v[0].message, v[0].message
+
+
+def test_bias_model_is_reused_only_while_its_dynamics_are_unchanged(monkeypatch):
+    """gc_torque's cases share one private model copy as long as the student's function leaves
+    every parameter but the bulk mesh and texture data as it was; any change (a mass, gravity
+    by 1e-12, an option, a mesh address) gives the next case a fresh copy, equal to the first."""
+    from day4 import harness, model
+
+    monkeypatch.setattr(harness, "_reused", {})
+    first = harness.bias_model()
+    assert harness.bias_model() is first and first is not model.shared_model()
+    q = [0.3, -0.5, 0.2, -2.0, 0.1, 1.5, 0.4, 0.02, 0.02]
+
+    def bias(m):
+        return harness.forwarded_data(m, q, [0.2] * 9).qfrc_bias.copy()
+
+    expected = bias(first)
+    for change in (lambda m: m.body_mass.__setitem__(3, m.body_mass[3] * (1 + 1e-9)),
+                   lambda m: m.opt.gravity.__setitem__(2, m.opt.gravity[2] + 1e-12),
+                   lambda m: setattr(m.opt, "timestep", 0.01),
+                   lambda m: m.dof_damping.__setitem__(0, 5.0),
+                   lambda m: m.mesh_vertadr.__setitem__(0, m.mesh_vertadr[0] + 1)):
+        used = harness.bias_model()
+        change(used)
+        again = harness.bias_model()
+        assert again is not used
+        assert (bias(again) == expected).all()
+    used = harness.bias_model()
+    used.mesh_vert[0] += 1.0            # bulk data: the bias never reads it
+    assert harness.bias_model() is used and (bias(used) == expected).all()

@@ -32,7 +32,7 @@ TEXTBOOK = "matches g(q) alone (textbook gravity compensation)"
 # --- gravity_comp_torque -----------------------------------------------------
 
 def _gc_call(fn, case: Case):
-    m = harness.fresh_model()
+    m = harness.bias_model()   # private: what the function changes stays with it
     d = harness.forwarded_data(m, case["q"], case["qd"])
     return as_result(fn(m, d))
 

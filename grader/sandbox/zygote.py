@@ -4,11 +4,12 @@ fresh sandboxed kernel per submission.
 ``python -I -m grader.sandbox.zygote SOCKET`` (started by :class:`grader.run.WarmParent`)
 imports ipykernel (with its debugger), zmq, IPython, numpy, mujoco, matplotlib (Agg) and the
 course runtime, loads the Panda and its payload variants once (the lab's and the hidden
-cases': filling the compiled-model cache), draws one tiny figure (``day4.plots.warm_up``:
-fonts, the PNG writer), freezes the garbage collector's view of those objects (so forked
-kernels keep sharing their pages), checks that it is still single-threaded, prints
-``ready``, and serves a unix socket in a folder only the grader can reach. Each connection
-is one kernel:
+cases': filling the compiled-model cache) and stocks one copy for a kernel's first
+``model.load_model()`` (each kernel gets its own copy-on-write view of it), draws one tiny
+figure (``day4.plots.warm_up``: fonts, the PNG writer), freezes the garbage collector's view
+of those objects (so forked kernels keep sharing their pages), checks that it is still
+single-threaded, prints ``ready``, and serves a unix socket in a folder only the grader can
+reach. Each connection is one kernel:
 
 1. the warm parent forks; the child (the *launcher* of this kernel) closes the listening
    socket and calls :func:`grader.sandbox.launcher.enter` — the same namespaces, new root,
