@@ -293,6 +293,7 @@ def _grade(path: Path, report: SubmissionReport, opts: Options) -> None:
                         report.figures[c.id] = f.data
         report.timings["compare"] = round(time.perf_counter() - t_cmp, 3)
     finally:
+        scan.forget_parses()   # the trees of this submission's cells: nothing later needs them
         if opts.keep:
             report.errors.append(f"(kept the grading folder {layout.root})")
         else:

@@ -187,6 +187,11 @@ def parse_cell(src: str) -> ast.Module | None:
     return tree
 
 
+def forget_parses() -> None:
+    """Drop the cached trees (a notebook's code can be 2 MB: its trees are not kept after it)."""
+    _parse.cache_clear()
+
+
 def _strip_magics(src: str) -> str:
     """IPython ``%magic`` / ``!shell`` lines become ``pass`` so the cell still parses."""
     lines = []

@@ -43,7 +43,7 @@ PRELOAD = ("ipykernel.kernelapp", "ipykernel.ipkernel", "ipykernel.debugger", "I
            "day4.callmemo", "day4.kernel_boot",
            # what a kernel's start and first cells import otherwise (ipykernel's debugger hooks,
            # IPython's inspector and store magic, psutil for the local interfaces, the asyncio
-           # bridge; savez's zip names): ~0.03 s of every kernel
+           # bridge; savez's zip names): ~0.01 s of every kernel
            "pdb", "IPython.core.debugger", "IPython.core.completerlib", "IPython.core.oinspect",
            "IPython.core.logger", "IPython.extensions.storemagic", "psutil", "faulthandler",
            "tornado.platform.asyncio", "importlib.readers", "importlib.resources.readers", "zmq.utils.garbage",
