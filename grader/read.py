@@ -20,6 +20,7 @@ import stat
 from pathlib import Path
 
 import nbformat
+from nbformat.corpus.words import generate_corpus_id
 
 MAX_FILE_BYTES = 50 * 1024 * 1024     # a lab notebook with its figures inline is ~0.3 MB
 MAX_DEPTH = 64                        # JSON nesting: a notebook needs 6
@@ -191,8 +192,6 @@ def parse(raw: bytes, name: str) -> tuple[nbformat.NotebookNode, str]:
 
 def _cell(kind: str, source: str, metadata: dict, **fields) -> nbformat.NotebookNode:
     """A fresh cell, as ``nbformat.v4.new_*_cell`` makes it, without its validation."""
-    from nbformat.corpus.words import generate_corpus_id
-
     return nbformat.NotebookNode(id=generate_corpus_id(), cell_type=kind, source=source,
                                  metadata=nbformat.NotebookNode(metadata), **fields)
 

@@ -220,11 +220,7 @@ class WarmParent:
         env.update({"MPLBACKEND": "Agg", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
                     "MKL_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1",
                     "MPLCONFIGDIR": str(folder / "mpl")})
-        from day4 import model
-
-        cache = model.cache_dir()   # the grader's (and its kernels') compiled-model cache, also
-        if cache is not None:       # when $DAY4_MODEL_CACHE or $XDG_CACHE_HOME chose it
-            env[model.CACHE_ENV] = str(cache)
+        env.update(policy.model_cache_env())   # the models it loads: the kernels' cache
         for f in _mpl_font_cache():
             (folder / "mpl").mkdir(exist_ok=True)
             import shutil

@@ -131,10 +131,17 @@ def kernel_env(layout: Layout, *, git_sha: str | None) -> dict[str, str]:
         "DAY4_MANIFEST": str(manifest.manifest_path()),
         "DAY4_GIT_SHA": git_sha or "nogit",
     })
-    cache = getattr(model, "cache_dir", lambda: None)()
-    if cache is not None:
-        env["DAY4_MODEL_CACHE"] = str(cache)
+    env.update(model_cache_env())
     return env
+
+
+def model_cache_env() -> dict[str, str]:
+    """``$DAY4_MODEL_CACHE`` naming this grader's compiled-model cache (also when
+    ``$XDG_CACHE_HOME`` or the default chose it), for the kernels and the warm parent."""
+    from day4 import model
+
+    cache = getattr(model, "cache_dir", lambda: None)()
+    return {model.CACHE_ENV: str(cache)} if cache is not None else {}
 
 
 def kernel_uid() -> int:

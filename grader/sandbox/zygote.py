@@ -35,8 +35,8 @@ import sys
 
 from . import launcher  # noqa: F401  (imported before the fork: the sandbox code is loaded)
 
-PRELOAD = ("ipykernel.kernelapp", "ipykernel.ipkernel", "ipykernel.debugger", "IPython", "zmq", "tornado",
-           "jupyter_client.session", "numpy", "mujoco", "matplotlib", "matplotlib.pyplot",
+PRELOAD = ("ipykernel.kernelapp", "ipykernel.ipkernel", "ipykernel.debugger", "IPython", "zmq",
+           "tornado", "jupyter_client.session", "numpy", "mujoco", "matplotlib", "matplotlib.pyplot",
            "day4.manifest", "day4.model", "day4.harness", "day4.outputs", "day4.metrics",
            "day4.plots", "day4.selfcheck", "day4.probe", "day4.evidence", "day4.exercises",
            "day4.exercises.a01", "day4.exercises.a02", "day4.exercises.a03", "day4.exercises.a04",
@@ -46,8 +46,8 @@ PRELOAD = ("ipykernel.kernelapp", "ipykernel.ipkernel", "ipykernel.debugger", "I
            # bridge; savez's zip names): ~0.01 s of every kernel
            "pdb", "IPython.core.debugger", "IPython.core.completerlib", "IPython.core.oinspect",
            "IPython.core.logger", "IPython.extensions.storemagic", "psutil", "faulthandler",
-           "tornado.platform.asyncio", "importlib.readers", "importlib.resources.readers", "zmq.utils.garbage",
-           "encodings.cp437")
+           "tornado.platform.asyncio", "importlib.readers", "importlib.resources.readers",
+           "zmq.utils.garbage", "encodings.cp437")
 
 
 def threads() -> int:
@@ -77,11 +77,11 @@ def preload() -> None:
     try:
         from day4 import manifest, model
 
-        model.load()
-        model.load_model(payload_mass=manifest.lab().payload_mass)   # the lab's plant
         from grader.checks.base import HIDDEN_PAYLOADS
 
-        for mass in HIDDEN_PAYLOADS:   # the hidden cases' plants: no kernel reads one
+        # the nominal Panda, the lab's plant and the hidden cases' plants: compiled (or read
+        # from the cache) once here, so no kernel reads one
+        for mass in (0.0, manifest.lab().payload_mass, *HIDDEN_PAYLOADS):
             model.shared_model(payload_mass=mass)
         # a kernel's first load_model() (a lab notebook's `m`): shared pages, not 40 MB of new
         # ones (~25 ms); one copy, as the warm parent's memory budget allows
