@@ -22,6 +22,8 @@ import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from .untrusted import for_terminal, shorten
+
 SKIP_DIRS = {"figures", "metrics", "__pycache__", ".ipynb_checkpoints"}
 
 
@@ -234,23 +236,44 @@ def main(argv: list[str] | None = None) -> int:
     reports.sort(key=lambda r: (r.student, r.notebook))
 
     rep.print_reports(reports, quiet=args.quiet)
+    # Each output is written on its own: one that fails (a full disk, a bug) is reported and
+    # the others are still written — no notebook's metadata may cost the batch its gradebook.
+    failed = False
+
+    def output(what: str, write) -> None:
+        nonlocal failed
+        try:
+            write()
+        except Exception as exc:
+            failed = True
+            print(f"grader: could not write {what}: {type(exc).__name__}: "
+                  f"{for_terminal(str(exc))}", file=sys.stderr)
+
     if args.json:
-        rep.write_json(reports, args.json)
+        output(f"--json {args.json}", lambda: rep.write_json(reports, args.json))
     if args.html:
-        rep.write_html(reports, args.html)
+        output(f"--html {args.html}", lambda: rep.write_html(reports, args.html))
     gradebook = args.gradebook
     if gradebook is None and args.html and len(reports) > 1:
         gradebook = args.html / "gradebook.csv"
     if gradebook:
-        rep.write_gradebook(reports, gradebook)
+        output(f"the gradebook {gradebook}", lambda: rep.write_gradebook(reports, gradebook))
     if args.gradescope:
         from .gradescope import results, write_results
 
-        write_results(results([r for r in reports if r.notebook and Path(r.notebook).suffix == ".ipynb"]
-                              or reports), args.gradescope)
-    if any(r.grader_error for r in reports):
+        output(f"--gradescope {args.gradescope}", lambda: write_results(
+            results([r for r in reports if r.notebook and Path(r.notebook).suffix == ".ipynb"]
+                    or reports), args.gradescope))
+    if failed or any(r.grader_error for r in reports):
         return 2
     return 0 if reports and all(r.passed for r in reports) else 1
+
+
+def _shown(student: str) -> str:
+    """A student id as the progress bar shows it: no escape sequence, no rich markup."""
+    from rich.markup import escape
+
+    return escape(for_terminal(shorten(student, 40)))
 
 
 def _run(work: list, jobs: int, progress: bool) -> list:
@@ -265,11 +288,11 @@ def _run(work: list, jobs: int, progress: bool) -> list:
         task = bar.add_task("", total=len(work))
         if jobs == 1 or len(work) <= 1:
             for item in work:
-                bar.update(task, description=f"{item[1]}")
+                bar.update(task, description=_shown(item[1]))
                 out.append(_grade_one(item))
                 bar.advance(task)
             return out
-        out += _pool_grade(work, jobs, lambda item: (bar.update(task, description=f"{item[1]}"),
+        out += _pool_grade(work, jobs, lambda item: (bar.update(task, description=_shown(item[1])),
                                                      bar.advance(task)))
     return out
 

@@ -1,8 +1,9 @@
 """Reports of a grading run: terminal tables, JSON, HTML feedback pages, a gradebook CSV.
 
-Every string that came from a submission (student id, notebook path, messages quoting
-the student's errors) is escaped: Jinja2 autoescaping in HTML, a leading ``'`` for CSV
-cells that a spreadsheet would run as a formula.
+Every string that came from a submission (student id, assignment name, notebook path,
+messages quoting the student's errors) is made inert where it lands (:mod:`grader.untrusted`):
+controls spelled out on the terminal, every CSV cell (the header too) escaped against
+formulas, file names bounded and slugged, Jinja2 autoescaping (and controls spelled out) in HTML.
 """
 from __future__ import annotations
 
@@ -10,11 +11,11 @@ import csv
 import html
 import io
 import json
-import re
 from pathlib import Path
 from typing import Iterable
 
 from .grade import SubmissionReport
+from .untrusted import file_slug, for_csv, for_terminal, shorten, visible
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 
@@ -31,27 +32,33 @@ def _console(file=None):
 
 
 def print_reports(reports: list[SubmissionReport], *, quiet: bool = False, file=None) -> None:
-    """A table per submission (check, points, message), then a one-line summary each."""
+    """A table per submission (check, points, message), then a one-line summary each.
+
+    Every string from the submission passes :func:`~grader.untrusted.for_terminal` (no escape
+    sequence reaches the terminal) before rich's markup escaping."""
     from rich.markup import escape
 
     from day4.check import table  # the same table `make check` prints in the student bundle
 
+    def t(s: str, oneline: bool = True) -> str:
+        return for_terminal(s, oneline=oneline)
+
     con = _console(file=file)
     if not quiet:
         for r in reports:
-            con.print(table(f"{r.student} · {r.assignment} · {Path(r.notebook).name}",
-                            [(c.passed, c.id, f"{c.points:g}/{c.max_points:g}", c.message)
+            con.print(table(f"{t(r.student)} · {t(shorten(r.assignment))} · {t(shorten(Path(r.notebook).name))}",
+                            [(c.passed, t(c.id), f"{c.points:g}/{c.max_points:g}", t(c.message, False))
                              for c in r.checks]))
             for e in r.errors[:8]:
-                con.print(f"  [yellow]![/] {escape(e.splitlines()[0] if e else e)}")
+                con.print(f"  [yellow]![/] {escape(t(e.splitlines()[0] if e else e))}")
             if len(r.errors) > 8:
                 con.print(f"  [yellow]![/] … {len(r.errors) - 8} more (see --json/--html)")
             if r.grader_error:
-                con.print(f"  [bold red]grader error:[/] {escape(r.grader_error)}")
+                con.print(f"  [bold red]grader error:[/] {escape(t(r.grader_error))}")
     for r in reports:
         state = ("[bold red]GRADER ERROR[/]" if r.grader_error else
                  "[green]pass[/]" if r.passed else "[red]fail[/]")
-        con.print(f"{state}  {escape(r.student)} · {escape(r.assignment)}: "
+        con.print(f"{state}  {escape(t(r.student))} · {escape(t(shorten(r.assignment)))}: "
                   f"{r.score:g}/{r.max_score:g}  ({r.duration_s:.1f} s)")
 
 
@@ -74,10 +81,6 @@ def write_json(reports: list[SubmissionReport], path: Path) -> None:
 # ---------------------------------------------------------------------------
 
 
-def _csv_safe(s: str) -> str:
-    return "'" + s if s[:1] in ("=", "+", "-", "@", "\t", "\r") else s
-
-
 TOTAL = "total"   # the per-assignment total column is "<assignment>:total"
 
 
@@ -87,7 +90,7 @@ def _best_per_assignment(reports: list[SubmissionReport], student: str) -> tuple
     best: dict[str, SubmissionReport] = {}
     for r in (r for r in reports if r.student == student):
         if r.assignment in best:
-            flags.append(f"{r.assignment}: several notebooks, the best counted")
+            flags.append(f"{shorten(r.assignment, 40)}: several notebooks, the best counted")
             if r.score <= best[r.assignment].score:
                 continue
         best[r.assignment] = r
@@ -97,11 +100,16 @@ def _best_per_assignment(reports: list[SubmissionReport], student: str) -> tuple
 def gradebook_rows(reports: Iterable[SubmissionReport]) -> tuple[list[str], list[list[str]]]:
     """Header and rows: one row per student; per assignment a total column
     (``<assignment>:total``) then one column per check (points); the overall total, max, flags.
-    A student with no notebook for an assignment has empty cells there."""
+    A student with no notebook for an assignment has empty cells there. Columns exist only for
+    the course's assignments: a notebook naming another (free-text metadata) is a flag, never
+    a column. Every cell, the header's too, is :func:`~grader.untrusted.for_csv`-escaped."""
+    from .checks import registry
+
     reports = list(reports)
+    known = set(registry.assignments())
     columns: list[tuple[str, str]] = []
     for r in sorted(reports, key=lambda r: r.assignment):
-        if not r.assignment:
+        if r.assignment not in known:
             continue
         if (r.assignment, TOTAL) not in columns:
             columns.append((r.assignment, TOTAL))
@@ -120,15 +128,16 @@ def gradebook_rows(reports: Iterable[SubmissionReport]) -> tuple[list[str], list
         total = sum(r.score for r in mine)
         maxi = sum(r.max_score for r in mine)
         for r in mine:
+            a = shorten(r.assignment, 40)
             if r.grader_error:
-                flags.append(f"{r.assignment}: grader error")
+                flags.append(f"{a}: grader error")
             for c in r.checks:
                 if c.max_points == 0 and not c.passed:
-                    flags.append(f"{r.assignment + ': ' if r.assignment else ''}{c.id}")
-        row = [_csv_safe(s)] + [f"{points[k]:g}" if k in points else "" for k in columns]
-        row += [f"{total:g}", f"{maxi:g}", _csv_safe("; ".join(flags))]
-        rows.append(row)
-    return header, rows
+                    flags.append(f"{a + ': ' if a else ''}{c.id}")
+        row = [s] + [f"{points[k]:g}" if k in points else "" for k in columns]
+        row += [f"{total:g}", f"{maxi:g}", "; ".join(flags)]
+        rows.append([for_csv(cell) for cell in row])
+    return [for_csv(cell) for cell in header], rows
 
 
 def write_gradebook(reports: list[SubmissionReport], path: Path) -> None:
@@ -146,8 +155,23 @@ def write_gradebook(reports: list[SubmissionReport], path: Path) -> None:
 # ---------------------------------------------------------------------------
 
 
-def _slug(s: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", s).strip("._") or "x"
+# Pages the batch writes under fixed names: no submission's page may take one.
+RESERVED = frozenset({"index", "class", "gradebook"})
+
+
+def page_stems(reports: list[SubmissionReport]) -> dict[int, str]:
+    """``{id(report): file stem}``: bounded, slugged (:func:`~grader.untrusted.file_slug`),
+    unique, never a reserved name, and the same for the same batch on every regrade."""
+    used, out = set(RESERVED), {}
+    for r in reports:
+        base = file_slug(f"{r.student}-{r.assignment}")
+        slug, n = base, 1
+        while slug.lower() in used:
+            n += 1
+            slug = f"{base}-{n}"
+        used.add(slug.lower())
+        out[id(r)] = slug
+    return out
 
 
 _reference_png_cache: dict[str, bytes] = {}
@@ -228,12 +252,20 @@ def _figure_checks(assignment: str) -> list:
     return [c for c in a.checks if isinstance(c, ArtifactCheck) and c.kind == "figure"]
 
 
+def _finalize(v):
+    """Every ``{{ … }}`` of a template: controls and bidi overrides spelled out (then
+    autoescaped); markup the templates built themselves (``Markup``) is left alone."""
+    from markupsafe import Markup
+
+    return visible(v) if isinstance(v, str) and not isinstance(v, Markup) else v
+
+
 def _env():
     import jinja2
 
     return jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
                               autoescape=jinja2.select_autoescape(["html", "j2"], default=True),
-                              trim_blocks=True, lstrip_blocks=True)
+                              trim_blocks=True, lstrip_blocks=True, finalize=_finalize)
 
 
 def write_html(reports: list[SubmissionReport], folder: Path) -> list[Path]:
@@ -241,29 +273,25 @@ def write_html(reports: list[SubmissionReport], folder: Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     env = _env()
     page_t, index_t = env.get_template("submission.html.j2"), env.get_template("index.html.j2")
-    pages, entries, used = [], [], set()
+    pages, entries = [], []
     hrefs: dict[int, str] = {}
+    stems = page_stems(reports)
     for r in reports:
-        base = _slug(f"{r.student}-{r.assignment}")
-        slug, n = base, 1
-        while slug in used:
-            n += 1
-            slug = f"{base}-{n}"
-        used.add(slug)
+        slug = stems[id(r)]
         figures = []
         for chk in _figure_checks(r.assignment):
             data = r.figures.get(chk.id)
             name = chk.params["file"]
             student_name = ref_name = None
             if data:
-                student_name = f"{slug}-{_slug(name)}"
+                student_name = f"{slug}-{file_slug(name)}"
                 (folder / student_name).write_bytes(data)
             try:
                 ref = reference_figure(r, chk.id)
             except Exception:  # the page is still useful without it
                 ref = None
             if ref:
-                ref_name = f"{slug}-reference-{_slug(name)}"
+                ref_name = f"{slug}-reference-{file_slug(name)}"
                 (folder / ref_name).write_bytes(ref)
             figures.append({"name": name, "student": student_name, "reference": ref_name})
         page = folder / f"{slug}.html"
