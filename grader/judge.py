@@ -15,6 +15,7 @@ from types import ModuleType
 from typing import Any
 
 from day4 import manifest
+from day4.exercises.mistakes import label as mistake_label
 
 from . import artifacts, plan
 from .checks.base import ArtifactCheck, Assignment, FunctionCheck
@@ -24,12 +25,22 @@ from .sandbox import scan
 
 @dataclass
 class CheckResult:
+    """One check's line of the report (``checks[]`` in the JSON).
+
+    ``mistake``/``mistake_label``: the named likely mistake of a failed check
+    (``day4.exercises.mistakes``: a stable snake_case id and a short label), else None.
+    ``note``: a passed check whose answer is an accepted variant says which, else None.
+    """
+
     id: str
     title: str
     passed: bool
     points: float
     max_points: float
     message: str
+    mistake: str | None = None
+    mistake_label: str | None = None
+    note: str | None = None
 
 
 def case_summary(case: dict) -> str:
@@ -47,8 +58,9 @@ def case_summary(case: dict) -> str:
 
 def function_verdict(c: FunctionCheck, cases, expected, probe: ProbeResult,
                      tainted: dict[str, dict]) -> CheckResult:
-    def fail(msg: str) -> CheckResult:
-        return CheckResult(c.id, c.title, False, 0.0, float(c.points), msg)
+    def fail(msg: str, mistake: str | None = None) -> CheckResult:
+        return CheckResult(c.id, c.title, False, 0.0, float(c.points), msg, mistake,
+                           mistake_label(mistake))
 
     for fn in (c.function, *c.depends):
         if fn in tainted:
@@ -61,6 +73,7 @@ def function_verdict(c: FunctionCheck, cases, expected, probe: ProbeResult,
         return fail(f"{c.function}: {probe.message or 'the probe did not run'}")
     n = len(cases)
     last = ""
+    notes: list[str] = []
     public = [plan.is_public(c, case) for case in cases]
     for i in range(n):
         summary = case_summary(cases[i])
@@ -83,11 +96,14 @@ def function_verdict(c: FunctionCheck, cases, expected, probe: ProbeResult,
                                       f"(a check-module bug)") from exc
         if not v.passed:
             passed = f" ({i} of {n} cases passed before it)" if i else ""
-            return fail(f"{label}: {v.message}{passed}")
+            return fail(f"{label}: {v.message}{passed}", v.mistake)
         last = v.message
+        if v.note and v.note not in notes:
+            notes.append(v.note)
     hidden = n - sum(public)
     return CheckResult(c.id, c.title, True, float(c.points), float(c.points),
-                       f"{n}/{n} cases pass ({hidden} hidden) — {last}")
+                       f"{n}/{n} cases pass ({hidden} hidden) — {last}",
+                       note="; ".join(notes) or None)
 
 
 class _Recorder(dict):
@@ -171,7 +187,7 @@ def judge(assignment: Assignment, module: ModuleType, cases: dict[str, list[dict
         r = results[c.id]
         used = copied_names & {c.function, *c.depends}
         if used and r.passed:
-            r.passed, r.points = False, 0.0
+            r.passed, r.points, r.note = False, 0.0, None
             r.message = (f"⛔ not awarded: {', '.join(sorted(used))} is the reference "
                          f"implementation pasted in, not your own code")
 
@@ -199,8 +215,10 @@ def judge(assignment: Assignment, module: ModuleType, cases: dict[str, list[dict
                                    f"functions behind it are right"))
             continue
         v = artifacts.evaluate(c, ctx)
+        mistake = None if v.passed else v.mistake
         out.append(CheckResult(c.id, c.title, bool(v.passed), float(c.points) if v.passed else 0.0,
-                               float(c.points), v.message))
+                               float(c.points), v.message, mistake, mistake_label(mistake),
+                               v.note if v.passed else None))
 
     issues = [f"cell {h['cell'] + 1}, line {h['line']} uses grader.reference (`{h['what']}`)" for h in hits]
     issues += [f"cell {h['cell'] + 1}, line {h['line']}: {h['function']} is a copy of the "

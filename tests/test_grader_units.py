@@ -472,7 +472,8 @@ def test_json_shape():
     for k in ("notebook", "student", "assignment", "score", "max_score", "checks", "errors",
               "environment", "duration_s", "seed"):
         assert k in s
-    assert set(s["checks"][0]) == {"id", "title", "passed", "points", "max_points", "message"}
+    assert set(s["checks"][0]) == {"id", "title", "passed", "points", "max_points", "message",
+                                   "mistake", "mistake_label", "note"}
     assert "figures" not in s
     json.dumps(d)
 

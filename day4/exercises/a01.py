@@ -33,10 +33,10 @@ def _bias_compare(case: Case, exp, got, alt) -> Verdict:
     return compare_arrays(
         case, exp[0], got[0], what="bias C(q, q̇)q̇ + g(q)", unit="N·m", rtol=rtol, atol=atol,
         alt=alt, diagnoses=(
-            (STALE, "stale_qfrc_bias"),
-            (STALE, "stale_rne"),
-            ("gravity only — the bias also holds the Coriolis/centrifugal term C(q, q̇)q̇; "
-             "keep d.qvel as given", "gravity_only"),
+            ("stale_no_forward", STALE, "stale_qfrc_bias"),
+            ("stale_no_forward", STALE, "stale_rne"),
+            ("gravity_only_bias", "gravity only — the bias also holds the Coriolis/centrifugal "
+             "term C(q, q̇)q̇; keep d.qvel as given", "gravity_only"),
         ),
     )
 
@@ -54,11 +54,11 @@ def _grav_compare(case: Case, exp, got, alt) -> Verdict:
     v = compare_arrays(
         case, exp[0], got[0], what="gravity g(q)", unit="N·m", rtol=rtol, atol=atol,
         alt=alt, diagnoses=(
-            ("the velocity is still in: that is the whole bias C(q, q̇)q̇ + g(q); gravity "
-             "alone is the bias at q̇ = 0 — zero d.qvel (on a scratch MjData) first",
-             "with_velocity"),
-            (STALE, "stale_rne"),
-            (STALE, "stale_qfrc_bias"),
+            ("velocity_kept", "the velocity is still in: that is the whole bias C(q, q̇)q̇ + "
+             "g(q); gravity alone is the bias at q̇ = 0 — zero d.qvel (on a scratch MjData) "
+             "first", "with_velocity"),
+            ("stale_no_forward", STALE, "stale_rne"),
+            ("stale_no_forward", STALE, "stale_qfrc_bias"),
         ),
     )
     if not v.passed:
@@ -68,7 +68,7 @@ def _grav_compare(case: Case, exp, got, alt) -> Verdict:
         dq = float(np.max(np.abs(qvel_after - exp[1]))) if qvel_after.shape == exp[1].shape else np.nan
         return Verdict(False, f"g(q) is right, but you changed d.qvel (max |Δq̇| {dq:.3g} rad/s) "
                               "— restore it or use a scratch MjData: the caller's state is not "
-                              "yours to change")
+                              "yours to change", "qvel_changed")
     return v
 
 
@@ -84,22 +84,23 @@ def _id_compare(case: Case, exp, got, alt) -> Verdict:
     v = compare_arrays(
         case, exp[0], got[0], what="inverse dynamics τ", unit="N·m", rtol=rtol, atol=atol,
         alt=alt, diagnoses=(
-            ("armature forgotten: mj_rne(flg_acc=1) excludes it — add armature ⊙ q̈ "
-             "(m.dof_armature * qacc)", "no_armature"),
-            (STALE, "stale"),
-            ("d.qacc was set before mj_forward, which overwrites it with the forward-dynamics "
-             "acceleration — set d.qacc after mj_forward", "qacc_overwritten"),
-            ("joint damping added: it is a passive force MuJoCo applies on its own, not part "
-             "of M q̈ + C q̇ + g", "damping_added"),
-            ("the velocity terms are missing: τ needs C(q, q̇)q̇ too — keep d.qvel as given",
-             "no_velocity"),
+            ("armature_forgotten", "armature forgotten: mj_rne(flg_acc=1) excludes it — add "
+             "armature ⊙ q̈ (m.dof_armature * qacc)", "no_armature"),
+            ("stale_no_forward", STALE, "stale"),
+            ("qacc_overwritten", "d.qacc was set before mj_forward, which overwrites it with "
+             "the forward-dynamics acceleration — set d.qacc after mj_forward",
+             "qacc_overwritten"),
+            ("damping_added", "joint damping added: it is a passive force MuJoCo applies on "
+             "its own, not part of M q̈ + C q̇ + g", "damping_added"),
+            ("velocity_terms_missing", "the velocity terms are missing: τ needs C(q, q̇)q̇ too "
+             "— keep d.qvel as given", "no_velocity"),
         ),
     )
     if got[0].shape == exp[0].shape and np.all(np.isfinite(got[0])):
         # The reference τ is M(q) q̈ + C(q, q̇)q̇ + g(q): the residual is the difference.
         res = float(np.max(np.abs(exp[0] - got[0])))
-        v = Verdict(v.passed, f"{v.message} EOM residual max |M q̈ + C q̇ + g − τ| = "
-                              f"{res:.2g} N·m.")
+        v = v.with_message(f"{v.message} EOM residual max |M q̈ + C q̇ + g − τ| = "
+                           f"{res:.2g} N·m.")
     return v
 
 

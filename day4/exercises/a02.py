@@ -38,8 +38,10 @@ def _with_properties(v: Verdict, got: np.ndarray) -> Verdict:
     problems = matrix_properties(got)
     if v.passed or not problems:
         return v
+    mistake = v.mistake or ("not_symmetric" if problems[0].startswith("not symmetric")
+                            else "not_positive_definite")
     return Verdict(False, f"{v.message} Your matrix is {' and '.join(problems)}; a mass matrix "
-                          "is symmetric positive definite.")
+                          "is symmetric positive definite.", mistake)
 
 
 def _M_compare(case: Case, exp, got, alt) -> Verdict:
@@ -47,9 +49,10 @@ def _M_compare(case: Case, exp, got, alt) -> Verdict:
     v = compare_arrays(
         case, exp[0], got[0], what="mass matrix M(q)", unit="kg·m²", rtol=rtol, atol=atol,
         alt=alt, diagnoses=(
-            (STALE, "stale"),
-            ("armature removed: mj_fullM already includes armature on the diagonal, and so "
-             "does the M of the equation of motion — return it as is", "no_armature"),
+            ("stale_no_forward", STALE, "stale"),
+            ("armature_removed", "armature removed: mj_fullM already includes armature on the "
+             "diagonal, and so does the M of the equation of motion — return it as is",
+             "no_armature"),
         ),
     )
     return _with_properties(v, got[0])
@@ -60,14 +63,15 @@ def _Mrne_compare(case: Case, exp, got, alt) -> Verdict:
     v = compare_arrays(
         case, exp[0], got[0], what="M(q) from mj_rne", unit="kg·m²", rtol=rtol, atol=atol,
         alt=alt, diagnoses=(
-            ("armature forgotten: mj_rne excludes it — add np.diag(m.dof_armature)",
-             "no_armature"),
-            ("gravity not subtracted: mj_rne(q̈ = e_i) is M e_i + g(q); subtract g(q) "
-             "(mj_rne at q̈ = 0) from every column", "gravity_kept"),
-            ("gravity not subtracted and armature forgotten", "gravity_kept_no_armature"),
-            ("q̇ not zeroed: each column still holds C(q, q̇)q̇ — set d.qvel = 0 (on a "
-             "scratch MjData) before calling mj_rne", "velocity_kept"),
-            (STALE, "stale"),
+            ("armature_forgotten", "armature forgotten: mj_rne excludes it — add "
+             "np.diag(m.dof_armature)", "no_armature"),
+            ("gravity_kept", "gravity not subtracted: mj_rne(q̈ = e_i) is M e_i + g(q); "
+             "subtract g(q) (mj_rne at q̈ = 0) from every column", "gravity_kept"),
+            ("gravity_kept_armature_forgotten", "gravity not subtracted and armature forgotten",
+             "gravity_kept_no_armature"),
+            ("velocity_kept", "q̇ not zeroed: each column still holds C(q, q̇)q̇ — set "
+             "d.qvel = 0 (on a scratch MjData) before calling mj_rne", "velocity_kept"),
+            ("stale_no_forward", STALE, "stale"),
         ),
     )
     return _with_properties(v, got[0])
@@ -79,14 +83,15 @@ def _ke_compare(case: Case, exp, got, alt) -> Verdict:
     return compare_arrays(
         case, exp[0], e, what="kinetic energy", unit="J", rtol=rtol, atol=atol,
         alt=alt, diagnoses=(
-            ("the ½ is missing: T = ½ q̇ᵀ M q̇", "no_half"),
-            ("armature-free M (mj_rne's): the rotor inertia moves too — use mj_fullM's M",
-             "no_armature"),
-            (STALE, "stale"),
-            ("d.energy[1] is 0 or stale: enable m.opt.enableflags |= mjENBL_ENERGY and "
-             "call mj_forward — or compute ½ q̇ᵀ M q̇ yourself", "energy_disabled"),
-            ("d.energy[0] is the potential energy; the kinetic one is d.energy[1]",
-             "potential"),
+            ("half_missing", "the ½ is missing: T = ½ q̇ᵀ M q̇", "no_half"),
+            ("armature_forgotten", "armature-free M (mj_rne's): the rotor inertia moves too — "
+             "use mj_fullM's M", "no_armature"),
+            ("stale_no_forward", STALE, "stale"),
+            ("energy_disabled", "d.energy[1] is 0 or stale: enable m.opt.enableflags |= "
+             "mjENBL_ENERGY and call mj_forward — or compute ½ q̇ᵀ M q̇ yourself",
+             "energy_disabled"),
+            ("potential_energy", "d.energy[0] is the potential energy; the kinetic one is "
+             "d.energy[1]", "potential"),
         ),
     )
 

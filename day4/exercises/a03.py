@@ -50,7 +50,8 @@ def _either(v: Verdict, got: np.ndarray, full: np.ndarray, g_only: np.ndarray | 
         both = " (g(q) alone agrees within tolerance here)" if ok_g else ""
         return Verdict(True, f"{what} {FULL} (max |Δ| {d_full:.1e} {unit}){both}")
     return Verdict(True, f"{what} {TEXTBOOK} (max |Δ| {d_g:.1e} {unit}); the notebook's version also "
-                         f"cancels C(q, q̇)q̇ — both are accepted")
+                         f"cancels C(q, q̇)q̇ — both are accepted",
+                   note="accepted variant: textbook gravity compensation g(q), without C(q, q̇)q̇")
 
 
 def _gc_compare(case: Case, exp, got, alt) -> Verdict:
@@ -82,9 +83,10 @@ def _pd_compare(case: Case, exp, got, alt) -> Verdict:
     return compare_arrays(
         case, exp[0], got[0], what="PD torque", unit="N·m", rtol=rtol, atol=atol, alt=alt,
         diagnoses=(
-            ("the damping term has the wrong sign: it must oppose q̇ (− Kd q̇)", "damping_sign"),
-            ("the error is q − q_des; use q_des − q so the torque pulls toward the target",
-             "error_sign"),
+            ("damping_sign", "the damping term has the wrong sign: it must oppose q̇ (− Kd q̇)",
+             "damping_sign"),
+            ("error_sign", "the error is q − q_des; use q_des − q so the torque pulls toward "
+             "the target", "error_sign"),
         ),
     )
 
@@ -109,14 +111,16 @@ def _run_compare(case: Case, exp, got, alt) -> Verdict:
     v = compare_arrays(
         case, e_ref, e, what=what, unit="rad", rtol=0.0, atol=atol, alt=alt, thin=THIN,
         diagnoses=(
-            ("the Menagerie servos are still on — disable them (mjDSBL_ACTUATION): with "
-             "ctrl = 0 they pull the arm to q = 0 and fight your controller", "servos_on"),
-            ("qfrc_bias is one step stale — it was read after mj_step; use mj_step1 → set "
-             "torques → mj_step2 so the bias describes the current state", "stale_bias"),
-            ("use_grav_comp is ignored: gravity comp is on in the run without it, or off in "
-             "the run with it", "flag_ignored"),
-            ("the gravity term has the wrong sign: add + qfrc_bias, it cancels the bias force",
-             "sign_flipped"),
+            ("servos_on", "the Menagerie servos are still on — disable them "
+             "(mjDSBL_ACTUATION): with ctrl = 0 they pull the arm to q = 0 and fight your "
+             "controller", "servos_on"),
+            ("stale_bias", "qfrc_bias is one step stale — it was read after mj_step; use "
+             "mj_step1 → set torques → mj_step2 so the bias describes the current state",
+             "stale_bias"),
+            ("grav_comp_flag_ignored", "use_grav_comp is ignored: gravity comp is on in the "
+             "run without it, or off in the run with it", "flag_ignored"),
+            ("gravity_sign_flipped", "the gravity term has the wrong sign: add + qfrc_bias, it "
+             "cancels the bias force", "sign_flipped"),
         ),
     )
     if not case["use_grav_comp"]:
@@ -159,20 +163,23 @@ def _ss_compare(case: Case, exp, got, alt) -> Verdict:
         case, exp[0], got[0].reshape(exp[0].shape) if got[0].size == 1 else got[0],
         what="steady-state error", unit="rad", rtol=1e-9, atol=1e-12, alt=alt,
         diagnoses=(
-            ("the mean is over all 7 joints; the lab grades joints 2 and 4 (indices 1, 3)",
-             "all_joints"),
-            ("signed errors were averaged; take |err| first", "signed_mean"),
-            ("the result is in degrees (57.3× the radians): keep err in rad", "degrees"),
-            (f"off by one joint: you averaged columns {[i + 1 for i in j]}; `joints` are "
-             f"already 0-based indices (err[:, joints])", "joints_plus_one"),
-            (f"off by one joint: you averaged columns {[i - 1 for i in j]}; `joints` are "
-             f"already 0-based indices (err[:, joints])", "joints_minus_one"),
-            (f"the window includes t = {lo:g} s: the samples are window[0] < t ≤ window[1] "
-             f"(t > lo, not t ≥ lo)", "window_ge_lo"),
-            (f"the window leaves out t = {hi:g} s: the samples are window[0] < t ≤ window[1] "
-             f"(t ≤ hi, not t < hi)", "window_lt_hi"),
-            ("the window is lo ≤ t < hi; the samples are window[0] < t ≤ window[1]",
-             "window_half_open"),
+            ("all_joints", "the mean is over all 7 joints; the lab grades joints 2 and 4 "
+             "(indices 1, 3)", "all_joints"),
+            ("signed_mean", "signed errors were averaged; take |err| first", "signed_mean"),
+            ("degrees", "the result is in degrees (57.3× the radians): keep err in rad",
+             "degrees"),
+            ("joints_off_by_one", f"off by one joint: you averaged columns "
+             f"{[i + 1 for i in j]}; `joints` are already 0-based indices (err[:, joints])",
+             "joints_plus_one"),
+            ("joints_off_by_one", f"off by one joint: you averaged columns "
+             f"{[i - 1 for i in j]}; `joints` are already 0-based indices (err[:, joints])",
+             "joints_minus_one"),
+            ("window_ge_lo", f"the window includes t = {lo:g} s: the samples are window[0] < "
+             f"t ≤ window[1] (t > lo, not t ≥ lo)", "window_ge_lo"),
+            ("window_lt_hi", f"the window leaves out t = {hi:g} s: the samples are window[0] "
+             f"< t ≤ window[1] (t ≤ hi, not t < hi)", "window_lt_hi"),
+            ("window_half_open", "the window is lo ≤ t < hi; the samples are window[0] < t ≤ "
+             "window[1]", "window_half_open"),
         ),
     )
 

@@ -41,6 +41,14 @@ DES_MISTAKES = (
     ("omega_is_f", "the frequency is used as an angular frequency: ω = 2π f (f in Hz)"),
     ("no_chain_rule", "q̇_des is missing the chain-rule factor ω: d/dt sin(ωt) = ω cos(ωt)"),
 )
+# alt key (here and in dep.* keys) → mistake id (day4.exercises.mistakes)
+MISTAKE_IDS = {
+    "omega_is_f": "omega_is_f", "no_chain_rule": "chain_rule_missing",
+    "no_damping": "damping_not_compensated", "no_armature": "armature_forgotten",
+    "no_armature_no_damping": "armature_and_damping_missing", "no_bias": "bias_missing",
+    "gravity_only": "gravity_only_bias", "error_sign": "error_sign",
+    "M_weighted": "feedback_m_weighted", "damping_sign": "damping_comp_sign",
+}
 
 
 def _des_compare(case: Case, exp, got, alt) -> Verdict:
@@ -48,7 +56,8 @@ def _des_compare(case: Case, exp, got, alt) -> Verdict:
     for i, name in enumerate(DES_NAMES):
         v = compare_arrays(case, exp[i], got[i], what=name, unit=units[i], rtol=1e-9,
                            atol=1e-12, alt=alt,
-                           diagnoses=tuple((msg, f"{key}.{name}") for key, msg in DES_MISTAKES))
+                           diagnoses=tuple((MISTAKE_IDS[key], msg, f"{key}.{name}")
+                                           for key, msg in DES_MISTAKES))
         if not v.passed:
             return v
     return Verdict(True, "q_des, qd_des, qdd_des match the reference")
@@ -84,7 +93,7 @@ def _ct_compare(case: Case, exp, got, alt) -> Verdict:
     rtol, atol = tolerances()
     return compare_arrays(case, exp[0], got[0], what="computed torque", unit="N·m", rtol=rtol,
                           atol=atol, alt=alt,
-                          diagnoses=tuple((msg, key) for key, msg in CT_MISTAKES))
+                          diagnoses=tuple((MISTAKE_IDS[key], msg, key) for key, msg in CT_MISTAKES))
 
 
 # --- run_tracking -------------------------------------------------------------
@@ -163,13 +172,13 @@ def _err_diagnoses(case: Case) -> tuple:
          "body_inertia by mass_scale too (a link's inertia is proportional to its mass) — "
          "the rest of your loop is right", "inertia_not_scaled"),
     )
-    deps = tuple((msg, key) for key, msg in DEP_MESSAGES.items())
-    return deps + own + conventions
+    deps = tuple((MISTAKE_IDS[key.rsplit(".", 1)[1]], msg, key) for key, msg in DEP_MESSAGES.items())
+    return deps + tuple((key, msg, key) for msg, key in own + conventions)
 
 
 def _tau_diagnoses() -> tuple:
-    return (("tau holds the clipped torque; return what the controller commanded, before "
-             "clipping", "tau_clipped"),)
+    return (("tau_clipped", "tau holds the clipped torque; return what the controller "
+             "commanded, before clipping", "tau_clipped"),)
 
 
 def _track_compare(case: Case, exp, got, alt) -> Verdict:
@@ -189,7 +198,7 @@ def _track_compare(case: Case, exp, got, alt) -> Verdict:
                         diagnoses=_tau_diagnoses())
     if not vt.passed:
         return where(vt, t_ref, tau_ref, tau)
-    return Verdict(True, f"{v.message}; {vt.message}")
+    return Verdict(True, f"{v.message}; {vt.message}", note=v.note or vt.note)
 
 
 CHECKS = (

@@ -14,7 +14,7 @@ Trajectory mistakes are matched on every :data:`THIN`-th sample (``alt`` holds
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -28,8 +28,27 @@ THIN = 10   # trajectory alternatives are stored and matched at rows ::THIN
 
 @dataclass
 class Verdict:
+    """A check's outcome on one case.
+
+    ``mistake``: the id of the likely mistake a failed result matches (``mistakes.LABELS``),
+    else None. ``note``: a passing result that is an accepted variant says which (a clock
+    one step late, g(q) alone), else None.
+    """
+
     passed: bool
     message: str
+    mistake: str | None = None
+    note: str | None = None
+
+    @property
+    def mistake_label(self) -> str | None:
+        from .mistakes import label
+
+        return label(self.mistake)
+
+    def with_message(self, message: str) -> "Verdict":
+        """The same verdict (pass/fail, mistake, note) with another message."""
+        return replace(self, message=message)
 
 
 @dataclass(frozen=True)
@@ -88,9 +107,10 @@ def close(expected: np.ndarray, got: np.ndarray, rtol: float, atol: float) -> bo
     return expected.shape == got.shape and bool(np.allclose(got, expected, rtol=rtol, atol=atol))
 
 
-# A diagnosis: (likely mistake, what it gives). "What it gives" is a key of ``alt``, an
-# array, None (does not apply) or a function of the case giving one of those.
-Diagnosis = tuple[str, Any]
+# A diagnosis: (mistake id, message, what it gives). The id is a key of
+# ``mistakes.LABELS``; "what it gives" is a key of ``alt``, an array, None (does not apply)
+# or a function of the case giving one of those.
+Diagnosis = tuple[str, str, Any]
 
 
 def lookup(alt: Alternatives | None, key: str) -> np.ndarray | None:
@@ -138,9 +158,10 @@ def compare_arrays(
 ) -> Verdict:
     """Match within tolerance, else say expected vs got and the likely mistake.
 
-    ``diagnoses`` pairs a message with what that mistake would return for ``case`` (a key
-    of ``alt``, an array, or a function of the case); the first one the student's result
-    matches is named. ``thin`` > 1: the mistakes' arrays are rows ``::thin`` of theirs.
+    ``diagnoses`` pairs a mistake (id, message) with what that mistake would return for
+    ``case`` (a key of ``alt``, an array, or a function of the case); the first one the
+    student's result matches is named (``Verdict.mistake``). ``thin`` > 1: the mistakes'
+    arrays are rows ``::thin`` of theirs.
     """
     expected = np.asarray(expected, float)
     got = np.asarray(got, float)
@@ -152,33 +173,36 @@ def compare_arrays(
             hint = " (all nv = 9 dofs are wanted, fingers included)"
         elif expected.ndim >= 1 and got.ndim >= 1 and got.shape[-1] == 9 and expected.shape[-1] == 7:
             hint = " (only the 7 arm joints are wanted: slice [:7])"
-        return Verdict(False, f"{what}: expected shape {expected.shape}, got {got.shape}{hint}")
+        return Verdict(False, f"{what}: expected shape {expected.shape}, got {got.shape}{hint}",
+                       "wrong_shape")
     if not np.all(np.isfinite(got)):
-        return Verdict(False, f"{what}: got NaN or inf — {fmt(got)}")
+        return Verdict(False, f"{what}: got NaN or inf — {fmt(got)}", "not_finite")
     if close(expected, got, rtol, atol):
         err = float(np.max(np.abs(got - expected))) if got.size else 0.0
         return Verdict(True, f"{what} matches the reference (max |Δ| {err:.1e} {unit})")
-    hint = diagnose(case, expected, got, rtol=rtol, atol=atol, diagnoses=diagnoses, alt=alt,
-                    thin=thin)
+    mistake, hint = diagnose(case, expected, got, rtol=rtol, atol=atol, diagnoses=diagnoses,
+                             alt=alt, thin=thin)
     err = float(np.max(np.abs(got - expected)))
     return Verdict(
         False,
         f"{what}: expected {fmt(expected)}, got {fmt(got)} (max |Δ| {err:.3g} {unit}).{hint}",
+        mistake,
     )
 
 
 def diagnose(case: Case, expected: np.ndarray, got: np.ndarray, *, rtol: float, atol: float,
              diagnoses: tuple[Diagnosis, ...], alt: Alternatives | None = None,
-             thin: int = 1) -> str:
-    """" Likely mistake: …." for the first diagnosis ``got`` matches, else ""."""
+             thin: int = 1) -> tuple[str | None, str]:
+    """``(mistake id, " Likely mistake: ….")`` for the first diagnosis ``got`` matches, else
+    ``(None, "")``."""
     flipped = -(expected[::thin] if thin > 1 and expected.ndim >= 1 else expected)
-    for message, source in (("the sign is flipped", flipped),) + tuple(diagnoses):
+    for mistake, message, source in (("sign_flipped", "the sign is flipped", flipped),) + tuple(diagnoses):
         a = _resolve(source, case, alt)
         if matches(a, got, rtol, atol, thin):
             if message.startswith("Only a convention"):
-                return f" {message}."
-            return f" Likely mistake: {message}."
-    return ""
+                return mistake, f" {message}."
+            return mistake, f" Likely mistake: {message}."
+    return None, ""
 
 
 def tolerances() -> tuple[float, float]:
@@ -203,16 +227,17 @@ def traj_tolerance(reference: np.ndarray) -> float:
 def check_times(t: np.ndarray, t_ref: np.ndarray, dt: float) -> Verdict | None:
     """A failing verdict when ``t`` is not the reference's k·dt (None when it is)."""
     if t.shape != t_ref.shape:
-        return Verdict(False, f"t: expected shape {t_ref.shape} (duration / timestep), got {t.shape}")
+        return Verdict(False, f"t: expected shape {t_ref.shape} (duration / timestep), got {t.shape}",
+                       "wrong_shape")
     if np.allclose(t, t_ref, atol=1e-9):
         return None
     if np.all(np.isfinite(t)) and np.allclose(t, t_ref + dt, atol=1e-9):
         return Verdict(False, f"t: expected the start time of each step, k·dt from 0 to "
                               f"{t_ref[-1]:.3f} s; got {t[0]:.4g} … {t[-1]:.4g} s. Only a "
                               f"convention is off: your t is the end of each step, (k + 1)·dt "
-                              f"— use t_k = k·dt (err stays q after the step)")
+                              f"— use t_k = k·dt (err stays q after the step)", "time_end_of_step")
     return Verdict(False, f"t: expected the start time of each step, k·dt from 0 to "
-                          f"{t_ref[-1]:.3f} s; got {t[0]:.4g} … {t[-1]:.4g} s")
+                          f"{t_ref[-1]:.3f} s; got {t[0]:.4g} … {t[-1]:.4g} s", "time_grid_wrong")
 
 
 def where(v: Verdict, t: np.ndarray, ref: np.ndarray, got: np.ndarray) -> Verdict:
@@ -220,4 +245,4 @@ def where(v: Verdict, t: np.ndarray, ref: np.ndarray, got: np.ndarray) -> Verdic
     if ref.shape != got.shape or not np.all(np.isfinite(got)):
         return v
     k, j = np.unravel_index(int(np.argmax(np.abs(got - ref))), ref.shape)
-    return Verdict(False, f"{v.message} Largest difference at t = {t[k]:.3f} s, joint {j + 1}.")
+    return v.with_message(f"{v.message} Largest difference at t = {t[k]:.3f} s, joint {j + 1}.")
