@@ -24,7 +24,7 @@ except ImportError:  # a bare checkout: the package sits at the repository root
 # **What you hand in.** This notebook, executed: the figure `figures/day4_tracking_error.png`
 # (joint 2 and joint 4 error, with and without gravity comp), the console lines (the sag first,
 # then the seed's *"Mean tracking error reduced from A rad to B rad (Z× improvement)"*, once for
-# the exact model and once with an unmodeled payload), and two rows in `metrics/metrics.csv`;
+# the exact model and once with an unmodeled payload), and three rows in `metrics/metrics.csv` (the sag, the payload residual and their ratio);
 # then you commit it (Step 10 shows what, and the deliverable checklist).
 #
 # The autograder re-runs your notebook, calls your functions at hidden poses,
@@ -565,11 +565,19 @@ for dt in (0.002, 0.01, 0.02, 0.025, 0.0275, 0.03, 0.035):
 # git_sha, seed, robot, controller, n_steps, n_runs, metric, value, notes`). `metrics.log_row`
 # writes it atomically and replaces the row of the same `run_id`, commit and metric when you re-run,
 # instead of piling duplicates. `git_sha` is the current commit (`nogit` outside a repository).
+#
+# The lab logs the three numbers it is about: the PD-only sag (`day4_pd_sag`, Step 5's A), the
+# residual that gravity comp leaves with the unmodeled payload (`day4_gc_payload_residual`,
+# Step 6's K_p⁻¹ J_pᵀ m g), and that run's improvement ratio (`day4_gc_pd_payload`). The
+# exact-model ratio of Step 5 is not logged: it says only how far the push transient has decayed.
 
 n_steps = len(t)
 rows = [
-    metrics.log_row(run_id="day4_gc_pd", experiment="grav_comp_vs_no", controller="pd_grav",
-                    n_steps=n_steps, metric="improvement_x", value=improvement, notes="kp200_kd20"),
+    metrics.log_row(run_id="day4_pd_sag", experiment="grav_comp_vs_no", controller="pd",
+                    n_steps=n_steps, metric="steady_error_rad", value=a, notes="kp200_kd20"),
+    metrics.log_row(run_id="day4_gc_payload_residual", experiment="grav_comp_payload",
+                    controller="pd_grav", n_steps=n_steps, metric="steady_error_rad",
+                    value=pb, notes=f"payload{pm}kg_kp200_kd20"),
     metrics.log_row(run_id="day4_gc_pd_payload", experiment="grav_comp_payload",
                     controller="pd_grav", n_steps=n_steps, metric="improvement_x",
                     value=payload_improvement, notes=f"payload{pm}kg_kp200_kd20"),
@@ -601,7 +609,8 @@ for r in rows:
 # - [ ] the Step 5 cell prints the sag line and the *"Mean tracking error reduced from …"* line;
 # - [ ] Step 6 prints the payload line, and its residual matches your K_p⁻¹ J_pᵀ m g estimate;
 # - [ ] `figures/day4_tracking_error.png` exists and shows joints 2 and 4, with and without comp;
-# - [ ] `metrics/metrics.csv` holds the rows `day4_gc_pd` and `day4_gc_pd_payload`;
+# - [ ] `metrics/metrics.csv` holds the rows `day4_pd_sag`, `day4_gc_payload_residual` and
+#   `day4_gc_pd_payload`;
 # - [ ] the notebook runs top to bottom (Kernel → Restart Kernel and Run All Cells) and is committed.
 #
 # **Why this lab matters.** Real torque-controlled robots (Franka, Universal Robots, KUKA iiwa)
@@ -618,9 +627,10 @@ for r in rows:
 # *Fix:* disable actuation (`mjDSBL_ACTUATION`, Step 0). The next cell reproduces it with your own
 # `run_controller`.
 
-# **Gravity comp one step stale.** *Symptom:* the compensated run is slightly worse than it
-# should be and the grader's `run_gc` check fails while the thresholds pass. *Cause:* reading
-# `d.qfrc_bias` after a plain `mj_step` — it describes the previous state. *Fix:*
+# **Gravity comp one step stale.** *Symptom:* the compensated run is slightly off (about a
+# thousandth of the push response: invisible in the figure, the thresholds pass) and the
+# grader says "qfrc_bias one step stale". *Cause:* reading `d.qfrc_bias` after a plain
+# `mj_step` — it describes the previous state. *Fix:*
 # `mj_step1` → torques → `mj_step2` (Step 1); `01_mj_rne` measures the staleness.
 #
 # **The arm collapses / error explodes.** *Symptom:* errors of radians or NaN. *Cause:* the gravity

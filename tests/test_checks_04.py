@@ -400,7 +400,7 @@ def test_missing_damping_in_computed_torque_is_not_blamed_on_damping_comp(sol):
 
 @pytest.mark.parametrize("mutant,check_id,case,words", [
     (dict(sample_now=True), "track", 0, "Only a convention is off: err is measured against q_des(t_k)"),
-    (dict(mass_only=True), "track_model_error", 1, "Only a convention is off: only body_mass is scaled"),
+    (dict(mass_only=True), "track_model_error", 1, "Likely mistake: only body_mass is scaled"),
     (dict(scale_plant=True), "track_model_error", 1, "mass_scale was applied to the plant"),
     (dict(payload_known=True), "track_model_error", 0, "the controller's model carries the payload"),
 ], ids=["err_at_tk", "inertia_not_scaled", "mass_scale_on_plant", "payload_in_controller"])

@@ -38,6 +38,10 @@ def test_stale_bias_fails_the_trajectory_check_but_not_the_threshold(exact):
     tol = A.traj_tolerance(exact.err_gc)
     assert np.max(np.abs(stale - exact.err_gc)) > 2 * tol          # the grader sees it
     assert R.steady_state_error(t, stale) < manifest.thresholds()["gc_steady_max"]  # the threshold does not
+    # the notebook's Common failures: "about a thousandth of the push response"
+    k0 = int(np.searchsorted(t, manifest.lab().push_window[0]))
+    push = np.max(np.abs(exact.err_gc[k0:] - exact.err_gc[k0 - 1]))
+    assert 3e-4 < np.max(np.abs(stale - exact.err_gc)) / push < 3e-3
 
 
 def test_gravity_only_compensation_is_within_tolerance(exact):

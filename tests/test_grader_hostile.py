@@ -539,7 +539,8 @@ def test_memory_limit(batch):
                   "figure", "metrics"}, ("gc_torque", "sign is flipped")),
     # artifacts rest on verified physics: a threshold, the figure and the metrics row go with
     # the run checks they are computed from
-    ("mut_stale", {"run_gc", "threshold_gc", "figure", "metrics"}, ("run_gc", "one step stale")),
+    # (the metrics rows rest on run_nogc and run_payload, not on run_gc)
+    ("mut_stale", {"run_gc", "threshold_gc", "figure"}, ("run_gc", "one step stale")),
     ("mut_servos", {"run_nogc", "run_gc", "run_payload", "threshold_gc", "threshold_nogc",
                     "threshold_payload", "figure", "metrics"}, ("run_gc", "servos are still on")),
 ])

@@ -51,16 +51,22 @@ def test_script_writes_the_figure(run):
     assert img.std() > 10                          # not blank
 
 
-def test_script_writes_the_two_metrics_rows(run):
+def test_script_writes_the_three_metrics_rows(run):
+    """The lab's physical results: the PD-only sag, the payload residual and their ratio —
+    not the exact-model ratio (~1e5, how far the push transient has decayed)."""
     _, out = run
     rows = metrics.read_rows(out / "metrics" / "metrics.csv")
     by_id = {r["run_id"]: r for r in rows}
-    assert set(by_id) == {"day4_gc_pd", "day4_gc_pd_payload"}
-    row = by_id["day4_gc_pd"]
+    assert set(by_id) == {"day4_pd_sag", "day4_gc_payload_residual", "day4_gc_pd_payload"}
+    row = by_id["day4_pd_sag"]
     assert (row["day"], row["experiment"], row["seed"], row["robot"], row["controller"],
             row["n_steps"], row["n_runs"], row["metric"], row["notes"]) == (
-        "4", "grav_comp_vs_no", "0", "Panda", "pd_grav", "2500", "1", "improvement_x", "kp200_kd20")
-    assert float(row["value"]) == pytest.approx(R.compare().improvement, rel=1e-6)
+        "4", "grav_comp_vs_no", "0", "Panda", "pd", "2500", "1", "steady_error_rad", "kp200_kd20")
+    exact, payload = R.compare(), R.compare(payload_mass=manifest.lab().payload_mass)
+    assert float(row["value"]) == pytest.approx(exact.mean_no_gc, rel=1e-6)
+    assert float(by_id["day4_gc_payload_residual"]["value"]) == pytest.approx(payload.mean_gc, rel=1e-6)
+    assert float(by_id["day4_gc_pd_payload"]["value"]) == pytest.approx(payload.improvement, rel=1e-6)
+    assert all(float(r["value"]) < 1e3 for r in rows)
 
 
 def test_script_is_generated_from_the_notebook():

@@ -163,14 +163,15 @@ def _err_diagnoses(case: Case) -> tuple:
          "the plant has it", "payload_in_controller"),
         ("clip_torque is ignored: clip the applied τ to ±torque_limit when it is True, "
          "not otherwise", "clip_ignored"),
+        ("only body_mass is scaled by mass_scale: a link with mass × s but its old rotational "
+         "inertia is a different robot, not a uniformly heavier one (inertia is proportional "
+         "to mass) — scale body_inertia by mass_scale too", "inertia_not_scaled"),
     )
     conventions = (
         ("Only a convention is off: err is measured against q_des(t_k); after the step the "
          "arm is at t_k + dt, so compare with q_des(t_k + dt) — your dynamics are right",
          "err_at_tk"),
-        ("Only a convention is off: only body_mass is scaled by mass_scale; scale "
-         "body_inertia by mass_scale too (a link's inertia is proportional to its mass) — "
-         "the rest of your loop is right", "inertia_not_scaled"),
+
     )
     deps = tuple((MISTAKE_IDS[key.rsplit(".", 1)[1]], msg, key) for key, msg in DEP_MESSAGES.items())
     return deps + tuple((key, msg, key) for msg, key in own + conventions)

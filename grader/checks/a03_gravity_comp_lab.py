@@ -23,6 +23,15 @@ from .base import (
 )
 
 NAME = "03_gravity_comp_lab"
+# The graded metrics.csv rows (the notebook's Step 9 logs them): run_id → fields.
+ROWS = {
+    "day4_pd_sag": {"experiment": "grav_comp_vs_no", "controller": "pd",
+                    "metric": "steady_error_rad", "value": "pd_sag"},
+    "day4_gc_payload_residual": {"experiment": "grav_comp_payload", "controller": "pd_grav",
+                                 "metric": "steady_error_rad", "value": "payload_residual"},
+    "day4_gc_pd_payload": {"experiment": "grav_comp_payload", "controller": "pd_grav",
+                           "metric": "improvement_x", "value": "payload_improvement"},
+}
 FIGURE = "day4_tracking_error.png"
 ARM = 7
 
@@ -255,14 +264,12 @@ CHECKS = (
                       f"j{j + 1}_{tag}": {"check": chk, "case": 0, "output": 1, "column": j,
                                           "transform": "abs"}
                       for j in (1, 3) for tag, chk in (("nogc", "run_nogc"), ("gc", "run_gc"))}}),
-    # metrics.csv rows; `value` names a recompute_<name>() function of this module.
+    # metrics.csv rows; `value` names a recompute_<name>() function of this module. The rows
+    # are the lab's physical results: the PD-only sag, the residual gravity comp leaves with
+    # an unmodeled payload (K_p⁻¹ J_pᵀ m g), and their ratio. The exact-model ratio (~1e5,
+    # how far the push transient has decayed) is not logged: it measures nothing.
     ArtifactCheck("metrics", "metrics.csv holds the lab's rows with recomputed values", 2,
-                  "metrics", {"n_steps": 2500, "rows": {
-                      "day4_gc_pd": {"experiment": "grav_comp_vs_no", "controller": "pd_grav",
-                                     "metric": "improvement_x", "value": "improvement"},
-                      "day4_gc_pd_payload": {"experiment": "grav_comp_payload",
-                                             "controller": "pd_grav", "metric": "improvement_x",
-                                             "value": "payload_improvement"}}}),
+                  "metrics", {"n_steps": 2500, "rows": ROWS}),
 )
 
 
@@ -273,11 +280,18 @@ def stat_steady(result) -> float:
     return R.steady_state_error(result[0], result[1])
 
 
-def recompute_improvement() -> float:
-    """The lab's improvement_x at the manifest defaults (exact model)."""
+def recompute_pd_sag() -> float:
+    """Steady-state |e| (rad) of the PD-only run at the manifest defaults."""
     from .. import reference as R
 
-    return R.compare().improvement
+    return R.steady_state_error(*R.run_controller(False))
+
+
+def recompute_payload_residual() -> float:
+    """Steady-state |e| (rad) with gravity comp and the manifest's unmodeled payload."""
+    from .. import reference as R
+
+    return R.steady_state_error(*R.run_controller(True, payload_mass=manifest.lab().payload_mass))
 
 
 def recompute_payload_improvement() -> float:
@@ -291,8 +305,12 @@ ASSIGNMENT = Assignment(NAME, "Gravity-compensation lab", EXERCISES, CHECKS)
 
 # What the student's *own* functions give, from their results at the default cases: a
 # logged value must match these too, so a literal typed into log_row(...) cannot pass.
-def student_improvement(results) -> float:
-    return stat_steady(results["run_nogc"][0]) / stat_steady(results["run_gc"][0])
+def student_pd_sag(results) -> float:
+    return stat_steady(results["run_nogc"][0])
+
+
+def student_payload_residual(results) -> float:
+    return stat_steady(results["run_payload"][0])
 
 
 def student_payload_improvement(results) -> float:
