@@ -13,7 +13,9 @@ package, no reference physics, no hidden cases):
    the function is reused, not run twice; a deleted or stale one is re-run;
 3. prints the same table the instructor's grader prints (check, points, message), marked
    "public cases only": hidden cases, the figure and the metrics row are graded only by the
-   instructor's grader, so a full public score is necessary, not sufficient.
+   instructor's grader, so a full public score is necessary, not sufficient;
+4. reminds of every Predict box left empty (``my_prediction_<id> = ...``; read from the file
+   with ``day4.predictions.extract``, ungraded).
 
 Exit status: 0 when every public check of every notebook passes, 1 otherwise, 2 for a usage
 error. ``--json FILE`` writes the results; ``-j N`` runs N notebooks at once (default: the
@@ -275,6 +277,10 @@ async def _run_one(path: Path, sem: asyncio.Semaphore, cell_timeout: float) -> d
     if name not in cat:
         res["problems"].append(f"✗ unknown assignment {name!r} (one of: {', '.join(cat)})")
         return res
+    from . import predictions
+
+    written = predictions.extract(nb.cells)
+    res["predictions"] = [{**p, "value": written.get(p["id"])} for p in cat[name].get("predictions", [])]
     async with sem:
         with tempfile.TemporaryDirectory(prefix="day4-check-") as tmp:
             out_json = os.path.join(tmp, "public.json")
@@ -355,6 +361,15 @@ def print_results(results: list[dict[str, Any]], file=None) -> None:
             con.print(f"  {p}", markup=False)
         if len(r["problems"]) > 12:
             con.print(f"  … {len(r['problems']) - 12} more cell problem(s)", markup=False)
+        preds = r.get("predictions", [])
+        empty = [p for p in preds if p["value"] is None]
+        if preds:
+            con.print(f"  predictions: {len(preds) - len(empty)} of {len(preds)} written (not graded: "
+                      f"your instructor sees them)", markup=False)
+            for p in empty:
+                con.print(f"  ✎ my_prediction_{p['id']} is empty — {p['label']}", markup=False)
+            if empty:
+                con.print("    (write each number before the cell that measures it)", markup=False)
     for r in results:
         state = "[green]pass[/]" if passed(r) else "[red]fail[/]"
         later = sum(c.get("instructor_points", 0.0) for c in r["checks"])

@@ -103,12 +103,45 @@ def _renderer(m: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer | N
     return _renderers[key]
 
 
+GHOST_RGBA = (0.35, 0.75, 1.0, 0.35)   # a second pose drawn translucent over the first
+
+
+def add_ghost(m: mujoco.MjModel, scene: mujoco.MjvScene, q, rgba=GHOST_RGBA) -> None:
+    """Draw the arm at joint angles ``q`` into ``scene`` as a translucent copy (an overlay)."""
+    dg = mujoco.MjData(m)
+    q = np.asarray(q, float)
+    dg.qpos[: q.size] = q
+    mujoco.mj_forward(m, dg)
+    first = scene.ngeom
+    mujoco.mjv_addGeoms(m, dg, mujoco.MjvOption(), mujoco.MjvPerturb(),
+                        mujoco.mjtCatBit.mjCAT_DYNAMIC, scene)
+    for i in range(first, scene.ngeom):
+        g = scene.geoms[i]
+        g.rgba[:] = rgba
+        g.matid = -1                   # its own colour, not the material's
+
+
+def add_ellipsoid(scene: mujoco.MjvScene, center, axes, radii, rgba=(1.0, 0.55, 0.1, 0.45)) -> None:
+    """An ellipsoid at ``center`` (3,) with principal directions the columns of ``axes`` (3, 3)
+    and semi-axes ``radii`` (3,) m, drawn into ``scene`` (a visual marker, no physics)."""
+    if scene.ngeom >= scene.maxgeom:
+        return
+    mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+                        np.asarray(radii, float), np.asarray(center, float),
+                        np.asarray(axes, float).reshape(9), np.asarray(rgba, np.float32))
+    scene.ngeom += 1
+
+
 def render(m: mujoco.MjModel, d: mujoco.MjData, *, width: int = WIDTH, height: int = HEIGHT,
-           cam: mujoco.MjvCamera | None = None, fast: bool = False) -> np.ndarray | None:
+           cam: mujoco.MjvCamera | None = None, fast: bool = False, ghost=None,
+           ghost_rgba=GHOST_RGBA, ellipsoids=()) -> np.ndarray | None:
     """One RGB frame (height, width, 3) uint8 of ``d``'s current state, or None without GL.
 
     ``mj_forward`` is *not* called here: call it (or step) first. ``fast`` drops shadows and
     floor reflections (software EGL: ~0.1 s a frame instead of ~0.6 s; use it for animations).
+    ``ghost``: joint angles of a second pose drawn translucent over this one (an overlay of
+    two states in one picture); ``ellipsoids``: ``(center, axes, radii[, rgba])`` tuples, see
+    :func:`add_ellipsoid`.
     """
     r = _renderer(m, width, height)
     if r is None:
@@ -117,6 +150,10 @@ def render(m: mujoco.MjModel, d: mujoco.MjData, *, width: int = WIDTH, height: i
         r.update_scene(d, camera=cam if cam is not None else camera())
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
             r.scene.flags[flag] = 0 if fast else 1     # the renderer is shared: set both ways
+        if ghost is not None:
+            add_ghost(m, r.scene, ghost, ghost_rgba)
+        for e in ellipsoids:
+            add_ellipsoid(r.scene, *e)
         return r.render().copy()
     except Exception as exc:
         _say_unavailable(exc)

@@ -32,6 +32,7 @@ import os
 import re
 import shutil
 import string
+import subprocess
 import sys
 import tempfile
 import time
@@ -70,6 +71,7 @@ class BundleError(RuntimeError):
 
 
 def catalog() -> dict:
+    from . import predictions
     from .checks import registry
     from .checks.base import FunctionCheck
 
@@ -80,7 +82,8 @@ def catalog() -> dict:
             {"id": c.id, "title": c.title, "points": float(c.points),
              "kind": "function" if isinstance(c, FunctionCheck) else "artifact",
              "function": c.function if isinstance(c, FunctionCheck) else None}
-            for c in a.checks]}
+            for c in a.checks],
+            "predictions": [p.public() for p in predictions.catalog(name)]}
     return {"generated_by": "python -m grader.bundle --catalog (from grader.checks.registry)",
             "assignments": out}
 
@@ -125,10 +128,37 @@ def copy_tree(src: Path, dst: Path) -> list[Path]:
     return out
 
 
+# Comments of environment.toml that cite repository files the bundle does not ship, as the
+# student's copy words them; any other citation of such a file is prefixed with "the course
+# repository's" (tests/test_bundle.py fails on a bare one).
+_MANIFEST_COMMENTS = {
+    "# tests/test_manifest.py fails when the two disagree.": "# the course's tests fail when the two disagree.",
+    "# docs/course-text-vs-mujoco.md was measured with 4.0.1": "# every measured number of the course: 4.0.1",
+    " (kg), docs/course-text-vs-mujoco.md": " (kg)",
+    " (docs/course-text-vs-mujoco.md)": "",
+    "# (docs/course-text-vs-mujoco.md, reproduced by tests/test_reference.py) sets the bar with a margin.":
+        "# (measured by the course's reference physics) sets the bar with a margin.",
+}
+ABSENT_PATH = re.compile(r"(?<![\w/'])((?:docs/course-text-vs-mujoco\.md)|(?:tests|grader|bench|solutions|src)/[\w./-]*\w)")
+
+
 def student_manifest(text: str) -> str:
-    """environment.toml minus the hidden-case salt (the grader's, not the student's)."""
-    return "".join(ln for ln in text.splitlines(keepends=True)
-                   if not re.match(r"\s*seed_salt\s*=", ln))
+    """environment.toml minus the hidden-case salt (the grader's, not the student's); comments
+    that cite repository files the bundle does not ship say so (see ``_MANIFEST_COMMENTS``)."""
+    out = []
+    for ln in text.splitlines(keepends=True):
+        if re.match(r"\s*seed_salt\s*=", ln):
+            continue
+        code, hash_, comment = ln.partition("#")
+        if hash_:
+            for old, new in _MANIFEST_COMMENTS.items():
+                if old in ln:
+                    ln = ln.replace(old, new)
+            code, hash_, comment = ln.partition("#")
+            comment = ABSENT_PATH.sub(lambda mt: f"the course repository's {mt.group(1)}", comment)
+            ln = code + hash_ + comment
+        out.append(ln)
+    return "".join(out)
 
 
 def student_pyproject(manifest: dict) -> str:
@@ -310,6 +340,33 @@ def leaks(folder: Path, repo: Path = REPO) -> list[str]:
 # ---------------------------------------------------------------------------
 
 
+STUDENT_DOCS = ("course-map.md",)
+# `make notebook`'s first run, measured: the bundle unzipped into an empty folder, a fresh venv,
+# every pin from PyPI (the bundle README states it; see tests/test_bundle.py).
+SETUP_MINUTES = "2–3"
+GIT_IDENTITY = {"GIT_AUTHOR_NAME": "Day 4 course", "GIT_AUTHOR_EMAIL": "course@example.invalid",
+                "GIT_COMMITTER_NAME": "Day 4 course", "GIT_COMMITTER_EMAIL": "course@example.invalid",
+                "GIT_AUTHOR_DATE": "2000-01-01T00:00:00Z", "GIT_COMMITTER_DATE": "2000-01-01T00:00:00Z"}
+
+
+def git_init(folder: Path) -> bool:
+    """Make the bundle a git repository with one commit (the release as handed out), so the
+    lab's Step 10 commit works after unzipping. False (and a plain folder) without git."""
+    git = shutil.which("git")
+    if git is None:
+        return False
+    env = {**{k: v for k, v in os.environ.items() if not k.startswith("GIT_")}, **GIT_IDENTITY,
+           "GIT_CONFIG_NOSYSTEM": "1", "HOME": str(folder)}
+    try:
+        for args in (["init", "-q", "-b", "main"], ["add", "-A"],
+                     ["-c", "commit.gpgsign=false", "commit", "-q", "-m", "Day 4: the course release"]):
+            subprocess.run([git, *args], cwd=folder, env=env, check=True, capture_output=True, timeout=60)
+    except (OSError, subprocess.SubprocessError):
+        shutil.rmtree(folder / ".git", ignore_errors=True)
+        return False
+    return True
+
+
 def _zip(folder: Path, target: Path) -> None:
     tmp = target.with_name(f".{target.name}.tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED, compresslevel=6) as z:
@@ -353,18 +410,24 @@ def build(out: Path | None = None, *, make_zip: bool = True, repo: Path = REPO) 
         boot.write_text(student_bootstrap((repo / "tools" / "bootstrap.py").read_text(encoding="utf-8")),
                         encoding="utf-8")
         boot.chmod(0o755)
+        # the reference pages a student is pointed to from the notebooks
+        (dest / "docs").mkdir()
+        for page in STUDENT_DOCS:
+            shutil.copyfile(repo / "docs" / page, dest / "docs" / page)
         shutil.copyfile(TEMPLATE / "Makefile", dest / "Makefile")
         shutil.copyfile(TEMPLATE / "gitignore", dest / ".gitignore")
         (dest / ".github" / "workflows").mkdir(parents=True)
         shutil.copyfile(TEMPLATE / ".github" / "workflows" / "check.yml", dest / ".github" / "workflows" / "check.yml")
         readme = string.Template((TEMPLATE / "README.md").read_text(encoding="utf-8"))
         (dest / "README.md").write_text(readme.substitute(
+            setup_minutes=SETUP_MINUTES,
             n_notebooks=["No", "One", "Two", "Three", "Four", "Five", "Six"][len(names)] if len(names) < 7
             else str(len(names)),
             assignments=assignments_markdown(catalog()["assignments"], names)), encoding="utf-8")
         bad = leaks(dest, repo)
         if bad:
             raise BundleError("the bundle would leak instructor material:\n  " + "\n  ".join(bad))
+        git_init(dest)
         out.parent.mkdir(parents=True, exist_ok=True)
         if out.exists():
             shutil.rmtree(out)

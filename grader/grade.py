@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from . import artifacts, judge, plan, read, run
+from . import artifacts, judge, plan, predictions, read, run
 from .checks import registry
 from .checks.base import Assignment, FunctionCheck
 from .judge import CheckResult
@@ -61,6 +61,7 @@ class SubmissionReport:
     timings: dict[str, float] = field(default_factory=dict)   # s, per stage
     grader_error: str | None = None         # set: a grader bug (exit 2), not the student's
     figures: dict[str, bytes] = field(default_factory=dict, repr=False)   # check id → PNG (--html)
+    predictions: list[dict] = field(default_factory=list)   # grader.predictions.report: not graded
 
     @property
     def passed(self) -> bool:
@@ -174,6 +175,7 @@ def warm_up(assignment_names: list[str] | None = None) -> None:
                 plan.expect(chk, chk.cases(np.random.default_rng(0), True)[0])
         for n in artifacts.recompute_names(a):
             artifacts.recompute(mod, n)
+    predictions.warm_up(assignment_names)
 
 
 def _failed_all(report: SubmissionReport, assignment: Assignment | None, reason: str) -> SubmissionReport:
@@ -181,6 +183,7 @@ def _failed_all(report: SubmissionReport, assignment: Assignment | None, reason:
         report.checks = [CheckResult("assignment", "the notebook names a known assignment", False, 0.0, 0.0, reason)]
     else:
         report.max_score = assignment.max_score
+        report.predictions = predictions.report(assignment.name, None)
         report.checks = [CheckResult(c.id, c.title, False, 0.0, float(c.points), f"not graded: {reason}")
                          for c in assignment.checks]
     report.errors.append(reason)
@@ -245,6 +248,7 @@ def _grade(path: Path, report: SubmissionReport, opts: Options) -> None:
     assignment = registry.get(name)
     module = check_module(assignment)
     report.max_score = assignment.max_score
+    report.predictions = predictions.report(name, nb)   # read from the file, never run
 
     # 2. plan
     if opts.seed is not None:

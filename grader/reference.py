@@ -399,3 +399,124 @@ def track(m: mujoco.MjModel, d: mujoco.MjData, cm: mujoco.MjModel, cd: mujoco.Mj
             mujoco.mj_step2(m, d)
         err[k] = d.qpos[:dof] - desired(t[k] + lab.timestep)[0]
     return TrackingResult(t, err, taus)
+
+
+# ---------------------------------------------------------------------------
+# The Lagrangian: L = T − V, and the Euler–Lagrange form of the equation of motion
+# ---------------------------------------------------------------------------
+
+FD_STEP = 1e-5   # rad (m on the slides): central differences; measured error ~1e-9 at Q_HOME
+
+
+def potential_energy(m: mujoco.MjModel, q) -> float:
+    """V(q) = −Σ_b m_b gᵀ p_b (J): every body's mass at its centre of mass p_b, zero at z = 0.
+
+    Equals MuJoCo's ``d.energy[0]`` (energy flag on; the Panda has no springs): 85.17 J at
+    the seed's Q_HOME.
+    """
+    d = mujoco.MjData(m)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(m, d)
+    return -float(m.body_mass @ (d.xipos @ m.opt.gravity))
+
+
+def gravity_from_potential(m: mujoco.MjModel, q, h: float = FD_STEP) -> np.ndarray:
+    """g(q) = ∂V/∂q by central differences of :func:`potential_energy` (N·m), (nv,).
+
+    The Euler–Lagrange equations' potential term; equals ``qfrc_bias`` at q̇ = 0 (≈1e-9).
+    """
+    q = np.asarray(q, float)
+    return np.array([(potential_energy(m, q + h * e) - potential_energy(m, q - h * e)) / (2 * h)
+                     for e in np.eye(m.nq)])
+
+
+def mass_matrix_gradient(m: mujoco.MjModel, q, h: float = FD_STEP) -> np.ndarray:
+    """∂M/∂q by central differences: ``D[k, i, j] = ∂M_ij/∂q_k``, shape (nv, nv, nv)."""
+    q = np.asarray(q, float)
+    return np.array([(mass_matrix(m, q + h * e) - mass_matrix(m, q - h * e)) / (2 * h)
+                     for e in np.eye(m.nq)])
+
+
+def christoffel(m: mujoco.MjModel, q, h: float = FD_STEP) -> np.ndarray:
+    """Christoffel symbols of the first kind, ``c[i, j, k] = ½ (∂M_ij/∂q_k + ∂M_ik/∂q_j − ∂M_jk/∂q_i)``."""
+    D = mass_matrix_gradient(m, q, h)
+    return 0.5 * (np.einsum("kij->ijk", D) + np.einsum("jik->ijk", D) - D)
+
+
+def coriolis_matrix(m: mujoco.MjModel, q, qd, h: float = FD_STEP) -> np.ndarray:
+    """C(q, q̇) with ``C_ij = Σ_k c_ijk q̇_k`` (Modern Robotics eq. 8.11), (nv, nv) N·m·s/rad.
+
+    The C for which Ṁ − 2C is skew-symmetric; C(q, q̇) q̇ = ``qfrc_bias`` − g(q) (≈1e-10 N·m).
+    """
+    return christoffel(m, q, h) @ np.asarray(qd, float)
+
+
+def mass_matrix_rate(m: mujoco.MjModel, q, qd, h: float = FD_STEP) -> np.ndarray:
+    """Ṁ = Σ_k ∂M/∂q_k q̇_k, the rate of M along the motion, by one central difference along q̇."""
+    q, qd = np.asarray(q, float), np.asarray(qd, float)
+    return (mass_matrix(m, q + h * qd) - mass_matrix(m, q - h * qd)) / (2 * h)
+
+
+# ---------------------------------------------------------------------------
+# Task space (Modern Robotics §8.1.3 and §8.6)
+# ---------------------------------------------------------------------------
+
+
+def hand_jacobian(m: mujoco.MjModel, q, point: str | np.ndarray = "com") -> np.ndarray:
+    """The 3 × 7 position Jacobian of a point on the hand over the arm joints.
+
+    ``point``: ``"com"`` (the hand's centre of mass, where ``xfrc_applied`` pushes),
+    ``"origin"`` (the hand body's frame), or a world position (3,).
+    """
+    dof = manifest.model_section()["arm_dof"]
+    d = state(m, q)
+    hand = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, manifest.model_section()["hand_body"])
+    p = {"com": d.xipos[hand], "origin": d.xpos[hand]}.get(point) if isinstance(point, str) else point
+    J = np.zeros((3, m.nv))
+    mujoco.mj_jac(m, d, J, None, np.asarray(p, float), hand)
+    return J[:, :dof]
+
+
+def task_space_inertia(m: mujoco.MjModel, q, point: str = "com") -> np.ndarray:
+    """Λ(q) = (J M⁻¹ Jᵀ)⁻¹ (kg), (3, 3): the apparent mass of the hand for linear motion.
+
+    J the hand's 3 × 7 position Jacobian, M the 7 × 7 arm block (armature included): the arm
+    joints move, the finger slides are held. At Q_HOME diag Λ ≈ (6.33, 3.88, 5.15) kg.
+    """
+    dof = manifest.model_section()["arm_dof"]
+    J = hand_jacobian(m, q, point)
+    Minv = np.linalg.inv(mass_matrix(m, q)[:dof, :dof])
+    return np.linalg.inv(J @ Minv @ J.T)
+
+
+def hand_compliance(m: mujoco.MjModel, q, kp=None, point: str = "com") -> np.ndarray:
+    """J K_p⁻¹ Jᵀ (m/N), (3, 3): how far a joint-space PD lets the hand move per newton
+    (Modern Robotics §8.6's stiffness seen at the hand), with exact gravity compensation."""
+    kp = manifest.lab().kp if kp is None else np.asarray(kp, float)
+    J = hand_jacobian(m, q, point)
+    return J @ np.diag(1.0 / kp) @ J.T
+
+
+def payload_point(m: mujoco.MjModel, d: mujoco.MjData, offset: float) -> np.ndarray:
+    """The world position ``offset`` m along the hand's z axis from the hand's origin."""
+    hand = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, manifest.model_section()["hand_body"])
+    return d.xpos[hand] + d.xmat[hand].reshape(3, 3)[:, 2] * offset
+
+
+def payload_torque_per_kg(m: mujoco.MjModel, q, offset: float) -> np.ndarray:
+    """a(q) = J_p(q)ᵀ (−g⃗) (N·m/kg), (7,): the arm torque that holds 1 kg at the payload point."""
+    d = state(m, q)
+    J = hand_jacobian(m, q, payload_point(m, d, offset))
+    return J.T @ (-np.asarray(m.opt.gravity))
+
+
+def estimate_payload(m: mujoco.MjModel, q, err, kp, offset: float) -> float:
+    """The unmodeled payload (kg) from the steady-state error of PD + gravity comp.
+
+    At rest K_p (q_home − q) + g_model(q) = g_plant(q), so −K_p e = a(q) Δm on each joint
+    (e = q − q_home, a from :func:`payload_torque_per_kg` at the arm's actual pose q): the
+    least-squares Δm = −aᵀ K_p e / aᵀa. On the lab's run it gives 0.24999 kg for 0.25.
+    """
+    a = payload_torque_per_kg(m, q, offset)
+    b = -np.asarray(kp, float) * np.asarray(err, float)
+    return float(a @ b / (a @ a))

@@ -12,6 +12,8 @@
   defined name; else ``"this exercise"``). Lines containing ``### SOLUTION ONLY`` are
   dropped. In markdown cells every ``<!-- BEGIN SOLUTION -->`` … ``<!-- END SOLUTION -->``
   region is removed (the recipe stays in the solution; the text around it is the hint).
+  In code cells tagged ``prediction`` every ``my_prediction_<id> = <number>`` line keeps its
+  name and comment and loses its number (``= ...``): the student writes their own;
   Outputs and execution counts are cleared; notebook and cell metadata are kept
   (except nbclient's per-cell ``execution`` timestamps, which describe the solution run);
 * ``src/day4_grav_comp.py`` from ``solutions/03_gravity_comp_lab.ipynb`` — the seed's
@@ -45,6 +47,8 @@ from pathlib import Path
 
 import nbformat
 
+from day4 import predictions
+
 REPO = Path(__file__).resolve().parent.parent
 BEGIN = "### BEGIN SOLUTION"
 END = "### END SOLUTION"
@@ -53,6 +57,7 @@ MD_BEGIN = "<!-- BEGIN SOLUTION -->"   # in markdown cells: a recipe the release
 MD_END = "<!-- END SOLUTION -->"
 TODO = "# TODO: implement this (see the text above)"
 NO_SCRIPT_TAG = "no-script"
+PREDICTION_TAG = predictions.TAG   # answer cells: `my_prediction_<id> = <number>` → `= ...`
 NOTEBOOK_GLOB = "[0-9][0-9]_*.ipynb"
 SCRIPT_SOURCE = "solutions/03_gravity_comp_lab.ipynb"
 SCRIPT_TARGET = "src/day4_grav_comp.py"
@@ -191,6 +196,8 @@ def student_notebook(nb: nbformat.NotebookNode, name: str = "notebook") -> nbfor
             cell.metadata.pop(key, None)
         if cell.cell_type == "code":
             cell.source = strip_solution(cell.source, where)
+            if PREDICTION_TAG in cell.metadata.get("tags", []):
+                cell.source = predictions.empty_source(cell.source)
             cell.outputs = []
             cell.execution_count = None
         elif BEGIN in cell.source or END in cell.source:

@@ -179,6 +179,40 @@ def test_student_files(built):
     assert any("--nbval-lax" in r and "notebooks/" in r for r in runs)
 
 
+def test_the_bundle_is_a_git_repository_with_one_commit(built):
+    """The lab's Step 10 commits: the unpacked bundle is a repository (its release as the
+    first commit, a clean working tree) — also when unpacked from the zip."""
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    log = subprocess.run(["git", "log", "--format=%s"], cwd=built, capture_output=True, text=True, check=True)
+    assert log.stdout.splitlines() == ["Day 4: the course release"]
+    status = subprocess.run(["git", "status", "--porcelain"], cwd=built, capture_output=True, text=True, check=True)
+    assert status.stdout == ""
+    tracked = subprocess.run(["git", "ls-files"], cwd=built, capture_output=True, text=True, check=True).stdout.split()
+    assert "notebooks/03_gravity_comp_lab.ipynb" in tracked and "README.md" in tracked
+    ignored = (built / ".gitignore").read_text()
+    assert "notebooks/figures" not in ignored and "notebooks/metrics" not in ignored, \
+        "Step 10 commits the figure and the metrics file: they must not be ignored"
+
+
+def test_what_the_notebooks_and_readme_point_to_is_in_the_bundle(built):
+    """Every docs/ page a notebook or the bundle README names ships with it; the README has
+    the Outputs section Step 10 cites; environment.toml's comments cite no missing file."""
+    texts = [(built / "README.md").read_text()]
+    for nb in (built / "notebooks").glob("*.ipynb"):
+        texts += [c.source for c in nbformat.read(nb, as_version=4).cells]
+    for page in set(re.findall(r"docs/([\w-]+\.md)", "\n".join(texts))):
+        assert (built / "docs" / page).is_file(), page
+    readme = (built / "README.md").read_text()
+    assert "## Outputs" in readme and "notebooks/metrics/metrics.csv" in readme
+    assert re.search(r"about [0-9–]+ minutes", readme)
+    for ln in (built / "environment.toml").read_text().splitlines():
+        comment = ln.partition("#")[2]
+        for mt in bundle.ABSENT_PATH.finditer(comment):
+            assert comment[:mt.start()].endswith("the course repository's "), ln
+            assert not (built / mt.group(1)).exists()
+
+
 # ---------------------------------------------------------------------------
 # From the bundle alone, in a fresh venv
 # ---------------------------------------------------------------------------

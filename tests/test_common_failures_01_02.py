@@ -265,6 +265,24 @@ COVERED = {
 }
 
 
+# The Euler–Lagrange and task-space exercises' rows: reproduced in tests/test_lagrangian_exercises.py
+from test_lagrangian_exercises import (  # noqa: E402
+    test_row_c_twice_or_half_mdot,
+    test_row_gravity_from_potential_zeros,
+    test_row_lambda_tiny,
+    test_row_potential_body_origins,
+)
+
+COVERED["01_mj_rne"].update({
+    "`potential_energy` is a little off at every pose": test_row_potential_body_origins,
+    "`gravity_from_potential` returns zeros": test_row_gravity_from_potential_zeros,
+})
+COVERED["02_mass_matrix"].update({
+    "C q̇ is twice the velocity term, or C = ½Ṁ": test_row_c_twice_or_half_mdot,
+    "Λ is tiny": test_row_lambda_tiny,
+})
+
+
 def _rows(name: str) -> list[str]:
     nb = nbformat.read(ROOT / "solutions" / f"{name}.ipynb", as_version=4)
     src = nb.cells[-1].source

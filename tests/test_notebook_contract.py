@@ -318,17 +318,82 @@ def test_an_unfinished_release_notebook_runs_to_the_end_headless(tmp_path):
     assert "not implemented yet" in texts[-1] or "⏳" in texts[-1]   # it reached the last cell
 
 
+PREDICTED = ["01_mj_rne", "02_mass_matrix"]   # notebooks whose Predict boxes have answer cells
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_predict_then_run(name):
-    """Each notebook asks for hand estimates ("> **Predict.**"), and the very next cell is the
-    code that measures it (so the answer is never in the prose)."""
+    """Each notebook asks for hand estimates ("> **Predict.**"), and the answer is never in
+    the prose nor in the same cell: the prompt is followed by an answer cell (tag
+    ``prediction``, one ``my_prediction_<id> = …`` per box) and then by the nbval-checked
+    reveal, which measures and prints the student's number beside the measured one."""
+    from day4 import predictions
+
     cells = _nb(name).cells
     idx = [i for i, c in enumerate(cells) if c.cell_type == "markdown" and "**Predict.**" in c.source]
     assert len(idx) >= 2, f"{name}: {len(idx)} Predict prompts"
     for i in idx:
         assert i + 1 < len(cells) and cells[i + 1].cell_type == "code", f"{name}: cell {i}"
-        assert "nbval-check-output" in cells[i + 1].metadata.get("tags", []), \
-            f"{name}: the measurement after the Predict prompt in cell {i} is not nbval-checked"
+        if name not in PREDICTED:
+            assert "nbval-check-output" in cells[i + 1].metadata.get("tags", []), \
+                f"{name}: the measurement after the Predict prompt in cell {i} is not nbval-checked"
+            continue
+        answer, reveal = cells[i + 1], cells[i + 2]
+        assert "prediction" in answer.metadata.get("tags", []), f"{name}: cell {i + 1} is no answer cell"
+        ids = [pid for pid, _ in predictions.assignments_in(answer.source)]
+        assert ids and len(answer.source.strip().splitlines()) == len(ids), \
+            f"{name}: cell {i + 1} must hold only my_prediction_<id> = … lines"
+        assert reveal.cell_type == "code" and "nbval-check-output" in reveal.metadata.get("tags", [])
+        for pid in ids:
+            assert f'predictions.reveal("{pid}", my_prediction_{pid},' in reveal.source, (name, pid)
+
+
+@pytest.mark.parametrize("name", PREDICTED)
+def test_prediction_boxes_match_the_catalogue(name):
+    """Every answer cell's id is in grader.predictions (which the report and make check use),
+    and every catalogue entry has its answer cell — in the solution, with a number."""
+    from day4 import predictions
+    from grader import predictions as G
+
+    nb = _nb(name)
+    written = predictions.extract(nb.cells)
+    want = [p.id for p in G.catalog(name)]
+    assert sorted(written) == sorted(want), (name, sorted(written), want)
+    assert all(v is not None for v in written.values()), f"{name}: a solution prediction is not a number"
+    tagged = [c for c in nb.cells if "prediction" in c.metadata.get("tags", [])]
+    assert sum(len(list(predictions.assignments_in(c.source))) for c in tagged) == len(want)
+
+
+@pytest.mark.parametrize("name", PREDICTED)
+def test_the_reveal_prints_what_the_grader_reports(name):
+    """The measured number each reveal printed (stored output, nbval-checked) is the one the
+    grader's report carries for that box, at the printed precision."""
+    from day4.predictions import _fmt
+    from grader import predictions as G
+
+    text = "\n".join(o.get("text", "") for c in _nb(name).cells if c.cell_type == "code"
+                     for o in c.get("outputs", []) if o.get("output_type") == "stream")
+    for p in G.catalog(name):
+        label = re.escape(p.label)
+        mt = re.search(label + r"\n  your prediction: [^\n]*\n  measured: +(\S+)", text)
+        assert mt, f"{name}: no reveal output for {p.id}"
+        assert mt.group(1) == _fmt(G.measured(name, p.id)), (p.id, mt.group(1), G.measured(name, p.id))
+
+
+_BUDGET = re.compile(r"^#+ .*\((\d+) min(, optional)?\)\s*$", re.M)
+_TOTAL = re.compile(r"\*\*Time:\*\* about (\d+) minutes")
+
+
+@pytest.mark.parametrize("name", PREDICTED)
+def test_time_budgets_add_up(name):
+    """The first cell states the notebook's time; its sections' "(N min)" add up to it
+    (optional sections, "(N min, optional)", are not counted)."""
+    cells = _nb(name).cells
+    total = _TOTAL.search(cells[0].source)
+    assert total, f"{name}: the first cell states no time budget"
+    parts = [(int(n), bool(opt)) for c in cells if c.cell_type == "markdown" for n, opt in _BUDGET.findall(c.source)]
+    assert parts, f"{name}: no section has a time budget"
+    assert sum(n for n, opt in parts if not opt) == int(total.group(1)), (name, parts)
 
 
 def _names(src: str) -> tuple[set[str], set[str]]:

@@ -16,7 +16,8 @@ A number in prose is accepted when it is
 
 Section references (``§8.4``, ``§11.4.1``, ``ch. 8``), URLs, identifiers that contain digits
 (``mj_step1``, ``j2_nogc``, ``01_mj_rne``) and the exercise table of the first cell (generated
-from the check registry and tested by test_notebook_contract) are not numbers in this sense.
+from the check registry and tested by test_notebook_contract) are not numbers in this sense;
+neither are time budgets ("(5 min)"), whose sums test_notebook_contract checks.
 """
 from __future__ import annotations
 
@@ -50,6 +51,9 @@ _CITATION = re.compile(
     r"|\bCS\s?223A\b|\bCourse\s+\d\b"
 )
 _URL = re.compile(r"https?://\S+|\]\([^)]*\)")
+# Time budgets ("(5 min)" in a heading, "about 35 minutes" in the first cell): planned
+# minutes, not measured numbers; tests/test_notebook_contract.py checks that they add up.
+_MINUTES = re.compile(r"\(\d+ min(?:, optional)?\)|\babout \d+ minutes\b|\(\+\d+ optional\)")
 _NUM = re.compile(r"(?<![\w.])[-−]?(?:\d+(?:\.\d+)?|\.\d+)(?:[eE][-−+]?\d+)?(?![\w]|\.\d)")
 _OUT_NUM = re.compile(r"[-−]?(?:\d+\.?\d*|\.\d+)(?:[eE][-−+]?\d+)?")
 
@@ -159,6 +163,7 @@ def prose_numbers(name: str, nb) -> list[tuple[int, str, str]]:
                 text = text.replace(g, " ")
         text = _URL.sub(" ", text)
         text = _CITATION.sub(" ", text)
+        text = _MINUTES.sub(" ", text)
         for mt in _NUM.finditer(text):
             ctx = text[max(mt.start() - 40, 0): mt.end() + 30].replace("\n", " ")
             found.append((i, mt.group(0), ctx))

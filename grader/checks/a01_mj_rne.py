@@ -182,4 +182,9 @@ CHECKS = (
     function_check("inverse_dynamics", 3, _cases(True, 0.5), _id_expect, _id_alternatives),
 )
 
+# The Euler–Lagrange (and, in 02, task-space) exercises: grader/checks/lagrangian.py
+from .lagrangian import CHECKS_01, EXERCISES_01  # noqa: E402
+
+EXERCISES = EXERCISES + EXERCISES_01
+CHECKS = CHECKS + CHECKS_01
 ASSIGNMENT = Assignment(NAME, "The equation of motion with mj_rne", EXERCISES, CHECKS)

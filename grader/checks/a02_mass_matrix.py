@@ -160,4 +160,9 @@ CHECKS = (
     function_check("kinetic_energy", 2, _cases(1.0), _ke_expect, _ke_alternatives),
 )
 
+# The Euler–Lagrange (and, in 02, task-space) exercises: grader/checks/lagrangian.py
+from .lagrangian import CHECKS_02, EXERCISES_02  # noqa: E402
+
+EXERCISES = EXERCISES + EXERCISES_02
+CHECKS = CHECKS + CHECKS_02
 ASSIGNMENT = Assignment(NAME, "The mass matrix M(q)", EXERCISES, CHECKS)
