@@ -20,8 +20,22 @@ The assignment is fixed by the zip, never by the notebook: a notebook whose ``da
 metadata or file name names *another* assignment is a graded failure with that reason
 (``grader.grade.Options.assignment``). ``results.json`` follows Gradescope's autograder specification: top-level
 ``score``, ``execution_time`` (s), ``output``, ``visibility``, ``stdout_visibility``,
-``tests`` — each with ``name``, ``number``, ``score``, ``max_score``, ``status``
-(``"passed"``/``"failed"``), ``output``, ``visibility`` (``"visible"``).
+``extra_data`` (``sandbox_tier``, the grader's version, per notebook its seed and any grader
+error), ``tests`` — each with ``name``, ``number``, ``score``, ``max_score``, ``status``
+(``"passed"``/``"failed"``), ``output``, ``visibility``.
+
+What a student sees and what only staff see (Gradescope's visibility settings): the checks and
+the top-level ``output`` are ``"visible"``; ``stdout`` (``results/stdout``) is ``"hidden"``
+(staff only). When the grader itself fails — the sandbox refused, a bug — the student is told
+that the autograder could not run and that staff will look (:data:`STUDENT_GRADER_ERROR`); the
+details (tier, errno, advice, traceback) go to a ``"hidden"`` test and to stdout, never to the
+student.
+
+Inside Gradescope's container, before any kernel starts, :func:`lock_down` makes everything
+under ``/autograder`` that the kernel has no business reading root-only (``results/``, the
+secret, ``source/grader/``, ``submission/``, the submission metadata); the kernel keeps only
+``source/day4/``, ``source/.venv`` and ``source/environment.toml``. ``results.json`` is written
+only after :func:`reap_kernel_processes` found no process of a kernel uid alive.
 """
 from __future__ import annotations
 
@@ -29,6 +43,7 @@ import argparse
 import json
 import os
 import secrets
+import stat
 import sys
 import time
 import traceback
@@ -43,6 +58,11 @@ SECRET = "day4-secret"
 SECRET_ENV = "DAY4_SECRET_FILE"
 ZIP_DATE = (2026, 1, 1, 0, 0, 0)
 SKIP = {"__pycache__", ".ipynb_checkpoints", ".pytest_cache"}
+# What a grading kernel may read under /autograder/source; everything else there is root-only.
+KERNEL_READABLE = frozenset({"day4", ".venv", "environment.toml"})
+STUDENT_GRADER_ERROR = ("The autograder could not run on this submission. This is a problem on "
+                        "the course's side, not in your notebook: the course staff can see the "
+                        "details and will look at it. You do not need to resubmit.")
 
 SETUP_SH = r"""#!/usr/bin/env bash
 # Gradescope runs this once, as root, when it builds the autograder image (Ubuntu).
@@ -121,8 +141,39 @@ def use_secret(secret_file: Path) -> bytes:
 # ---------------------------------------------------------------------------
 
 
+def sandbox_tier(r) -> str | None:
+    """The tier ``r`` was graded in (``sandbox_tier`` of the report JSON: ``"full"``,
+    ``"container"``, ``"none"``), ``None`` when no kernel ran under any (refused)."""
+    tier = getattr(r, "sandbox_tier", None)
+    if tier is not None or hasattr(r, "sandbox_tier"):
+        return tier or None
+    # a grader without the field: its sandbox description says which it was
+    if r.sandbox.startswith("OFF"):
+        return "none"
+    return "full" if r.sandbox else None
+
+
+def staff_details(r) -> str:
+    """What only course staff see about ``r``: the grader error, the tier, every error line
+    (the sandbox's advice included), the limits hit, the environment."""
+    lines = [f"{r.assignment} — {Path(r.notebook).name} ({r.student}): {r.score:g}/{r.max_score:g}",
+             f"grader error: {r.grader_error}" if r.grader_error else "grader error: none",
+             f"sandbox tier: {sandbox_tier(r) or 'none could run (refused)'}"]
+    if r.sandbox:
+        lines.append(f"sandbox: {r.sandbox}")
+    for hit in getattr(r, "limits_hit", None) or []:
+        lines.append(f"limit hit: {hit.get('kind')}: {hit.get('detail')}")
+    if r.seed is not None:
+        lines.append(f"seed: {r.seed} (python -m grader NOTEBOOK --seed {r.seed} reproduces the cases)")
+    lines += [f"{k}: {v}" for k, v in sorted(r.environment.items())]
+    lines += ["error: " + e for e in r.errors]
+    return "\n".join(lines)
+
+
 def results(reports: list, *, extra_output: str = "") -> dict:
     """Gradescope's results.json for one submission (several notebooks: their checks in turn)."""
+    from . import __version__
+
     tests = []
     out = []
     total = 0.0
@@ -131,10 +182,13 @@ def results(reports: list, *, extra_output: str = "") -> dict:
     for r in reports:
         total += r.score
         duration += r.duration_s
-        prefix = f"{Path(r.notebook).name}: " if several else ""
-        out.append(f"{r.assignment} — {Path(r.notebook).name}: {r.score:g}/{r.max_score:g}"
-                   + (" (grader error)" if r.grader_error else "" if r.passed
-                      else f" ({sum(not c.passed for c in r.checks)} check(s) failing)"))
+        name = Path(r.notebook).name
+        prefix = f"{name}: " if several else ""
+        if r.grader_error:
+            out.append(f"{r.assignment} — {name}: not graded (the autograder could not run)")
+        else:
+            out.append(f"{r.assignment} — {name}: {r.score:g}/{r.max_score:g}"
+                       + ("" if r.passed else f" ({sum(not c.passed for c in r.checks)} check(s) failing)"))
         for c in r.checks:
             tests.append({
                 "name": f"{prefix}{c.id} — {c.title}",
@@ -145,20 +199,51 @@ def results(reports: list, *, extra_output: str = "") -> dict:
                 "output": c.message,
                 "visibility": "visible",
             })
-        for e in r.errors[:10]:
-            out.append("  ! " + (e.splitlines()[0] if e else e))
         if r.grader_error:
-            out.append("  grader error (not your fault; tell the course staff): " + r.grader_error)
-            tests.append({"name": f"{prefix}grader", "number": str(len(tests) + 1), "score": 0.0,
+            # the student: what happened and that staff will look; staff: everything
+            out.append("  " + STUDENT_GRADER_ERROR)
+            tests.append({"name": f"{prefix}autograder", "number": str(len(tests) + 1), "score": 0.0,
                           "max_score": 0.0, "status": "failed", "visibility": "visible",
-                          "output": "the grader failed on this submission — course staff will regrade"})
-    out.append("Functions were called at hidden inputs drawn for this submission; the figure "
-               "and metrics checks read what your notebook saved.")
+                          "output": STUDENT_GRADER_ERROR})
+            tests.append({"name": f"{prefix}autograder error — details for course staff",
+                          "number": str(len(tests) + 1), "score": 0.0, "max_score": 0.0,
+                          "status": "failed", "visibility": "hidden", "output": staff_details(r)})
+        else:
+            for e in r.errors[:10]:
+                out.append("  ! " + (e.splitlines()[0] if e else e))
+    if not all(r.grader_error for r in reports):
+        out.append("Functions were called at hidden inputs drawn for this submission; the figure "
+                   "and metrics checks read what your notebook saved.")
+    tiers = [sandbox_tier(r) for r in reports]
+    ran = sorted({t for t in tiers if t})
+    if ran:
+        out.append(f"Graded by day4 grader {__version__} in the sandbox's {' and '.join(ran)} tier.")
     if extra_output:
         out.insert(0, extra_output)
     return {"score": round(total, 6), "execution_time": int(round(duration)),
             "output": "\n".join(out), "visibility": "visible", "stdout_visibility": "hidden",
+            "extra_data": {"sandbox_tier": tiers[0] if len(set(tiers)) == 1 else tiers,
+                           "grader_version": __version__,
+                           "notebooks": [{"notebook": Path(r.notebook).name, "sandbox_tier": t,
+                                          "seed": r.seed, "grader_error": r.grader_error}
+                                         for r, t in zip(reports, tiers)]},
             "tests": tests}
+
+
+def failed_results(exc: BaseException, elapsed: float, tb: str) -> dict:
+    """results.json when the autograder itself broke before any report existed."""
+    from . import __version__
+
+    detail = f"the autograder failed: {type(exc).__name__}: {exc}\n{tb}"
+    return {"score": 0.0, "execution_time": int(round(elapsed)), "output": STUDENT_GRADER_ERROR,
+            "visibility": "visible", "stdout_visibility": "hidden",
+            "extra_data": {"sandbox_tier": None, "grader_version": __version__,
+                           "grader_error": f"{type(exc).__name__}: {exc}"},
+            "tests": [{"name": "autograder", "number": "1", "score": 0.0, "max_score": 0.0,
+                       "status": "failed", "visibility": "visible", "output": STUDENT_GRADER_ERROR},
+                      {"name": "autograder error — details for course staff", "number": "2",
+                       "score": 0.0, "max_score": 0.0, "status": "failed", "visibility": "hidden",
+                       "output": detail}]}
 
 
 def write_results(data: dict, path: Path) -> None:
@@ -170,8 +255,115 @@ def write_results(data: dict, path: Path) -> None:
 
 
 # ---------------------------------------------------------------------------
-# Inside the autograder
+# Inside the autograder: the layout locked, the kernel's processes gone, then the results
 # ---------------------------------------------------------------------------
+
+
+def _open_nofollow(path: Path) -> int:
+    return os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+
+
+def _restrict(path: Path, *, traverse: bool = False) -> str | None:
+    """Strip group and other bits from ``path`` (by descriptor, never through a symlink) —
+    or, with ``traverse``, leave it searchable by others but not listable. Returns what was
+    changed, or ``None`` when nothing was (or nothing is at ``path``)."""
+    try:
+        fd = _open_nofollow(path)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:   # a symlink (ELOOP) or a file we cannot open: remove access to it
+        if exc.errno == 40:
+            os.unlink(path)
+            return f"{path.name}: a symbolic link, removed"
+        raise
+    try:
+        st = os.fstat(fd)
+        mode = stat.S_IMODE(st.st_mode)
+        new = (mode & 0o700) | (0o011 if traverse and stat.S_ISDIR(st.st_mode) else 0)
+        if new == mode:
+            return None
+        os.fchmod(fd, new)
+        return f"{path.name}: {mode:o} → {new:o}"
+    finally:
+        os.close(fd)
+
+
+def lock_down(root: Path) -> list[str]:
+    """Make what a grading kernel must not read or write under ``root`` (``/autograder``)
+    root-only, before any kernel starts; returns one line per entry changed.
+
+    In the ``container`` tier a kernel differs from the grader only by its uid, so file modes
+    are all that hides the grader: ``results/`` (else it writes its own results.json),
+    ``source/day4-secret`` and ``source/grader/`` (the hidden cases, the reference physics),
+    ``submission/`` and the submission metadata. ``root`` and ``source/`` stay searchable (not
+    listable) so the kernel reaches what it runs on: ``source/day4/``, ``source/.venv`` and
+    ``source/environment.toml`` (:data:`KERNEL_READABLE`), left as they are."""
+    root = Path(root)
+    done = []
+    results_dir = root / "results"
+    if not results_dir.exists():
+        results_dir.mkdir(mode=0o700)
+    for path, traverse in ((root, True), (root / "source", True)):
+        done.append(_restrict(path, traverse=traverse))
+    for entry in sorted(os.listdir(root)):
+        if entry not in ("source", "run_autograder"):
+            done.append(_restrict(root / entry))
+    for entry in sorted(os.listdir(root / "source")):
+        if entry not in KERNEL_READABLE:
+            done.append(_restrict(root / "source" / entry))
+    return [d for d in done if d]
+
+
+def reap_kernel_processes() -> list[str]:
+    """Before results.json is written: every process of a kernel uid (the ``container`` and
+    ``full`` tiers give each kernel one from ``KERNEL_UID_BASE`` up) must be dead. The sandbox
+    ends them itself; a survivor here is a sandbox bug, killed (``kill(-1)`` as its uid until
+    none is left) and reported to staff. Returns one line per uid found."""
+    if os.geteuid() != 0:
+        return []
+    from .sandbox.launcher import KERNEL_UID_BASE
+
+    found: dict[int, list[int]] = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/status", encoding="ascii", errors="replace") as f:
+                uid = next(int(line.split()[1]) for line in f if line.startswith("Uid:"))
+        except (OSError, StopIteration, ValueError, IndexError):
+            continue
+        if uid >= KERNEL_UID_BASE:
+            found.setdefault(uid, []).append(int(d))
+    lines = []
+    for uid, pids in sorted(found.items()):
+        gone = _kill_uid(uid)
+        lines.append(f"uid {uid}: {len(pids)} process(es) still alive after grading "
+                     f"({'killed' if gone else 'COULD NOT BE KILLED'})")
+    return lines
+
+
+def _kill_uid(uid: int) -> bool:
+    """SIGKILL every process of ``uid`` from a helper holding that uid (it never signals
+    itself): ``kill(-1)`` until nothing is left to signal. True when none is left."""
+    try:
+        from .sandbox.box import kill_uid   # the sandbox's own, where it has one
+    except ImportError:   # a grader before it: a forked child of this process does it
+        pid = os.fork()
+        if pid == 0:
+            code = 1
+            try:
+                os.setgroups([])
+                os.setgid(uid)
+                os.setuid(uid)
+                end = time.monotonic() + 20
+                while time.monotonic() < end:
+                    os.kill(-1, 9)
+            except ProcessLookupError:
+                code = 0
+            finally:
+                os._exit(code)
+        return os.waitpid(pid, 0)[1] == 0
+    return kill_uid(uid)
 
 
 def _student(root: Path) -> str:
@@ -184,13 +376,19 @@ def _student(root: Path) -> str:
 
 
 def _candidates(sub: Path) -> list[Path]:
+    """The submitted notebooks: regular files only, hidden folders and symbolic links (a file's
+    or a folder's: a submission from a repository may hold them) never followed."""
     out = []
-    for p in sorted(sub.rglob("*.ipynb")):
-        rel = p.relative_to(sub).parts
-        if any(x.startswith(".") or x in SKIP for x in rel[:-1]) or rel[-1].startswith("."):
+    for dirpath, dirnames, filenames in os.walk(sub, followlinks=False):
+        rel = Path(dirpath).relative_to(sub).parts
+        if any(x.startswith(".") or x in SKIP for x in rel):
+            dirnames[:] = []
             continue
-        out.append(p)
-    return out
+        for n in filenames:
+            p = Path(dirpath) / n
+            if n.endswith(".ipynb") and not n.startswith(".") and not p.is_symlink() and p.is_file():
+                out.append(p)
+    return sorted(out)
 
 
 def choose(notebooks: list[Path], assignment: str) -> Path | None:
@@ -214,11 +412,19 @@ def choose(notebooks: list[Path], assignment: str) -> Path | None:
 
 
 def run(root: Path) -> dict:
-    """Grade the submission under ``root`` (``/autograder``) and write its results.json."""
+    """Grade the submission under ``root`` (``/autograder``) and write its results.json.
+
+    Order: the layout locked (:func:`lock_down`) before anything is graded; then the grading;
+    then every kernel process dead (:func:`reap_kernel_processes`); only then results.json
+    (written through a temporary file in the root-only ``results/``). Staff read the details
+    on stdout; the student reads results.json."""
     t0 = time.perf_counter()
     src = root / "source"
     out_path = root / "results" / "results.json"
+    staff: list[str] = []
     try:
+        if os.geteuid() == 0:   # on Gradescope; a non-root run has no kernel uid to hide from
+            staff += ["locked: " + line for line in lock_down(root)]
         cfg = json.loads((src / CONFIG).read_text(encoding="utf-8"))
         assignment = cfg["assignment"]
         secret = use_secret(src / SECRET)
@@ -245,17 +451,22 @@ def run(root: Path) -> dict:
                 note = ("⚠ graded WITHOUT the kernel sandbox (autograder built with --no-sandbox)"
                         + ("\n" + note if note else ""))
             data = results([r], extra_output=note)
+            staff.append(staff_details(r))
     except Exception as exc:  # never leave Gradescope without a results.json
-        data = {"score": 0.0, "execution_time": int(round(time.perf_counter() - t0)),
-                "output": f"the autograder failed (not your fault; tell the course staff): "
-                          f"{type(exc).__name__}: {exc}",
-                "visibility": "visible", "stdout_visibility": "hidden", "tests": []}
-        traceback.print_exc()
+        data = failed_results(exc, time.perf_counter() - t0, traceback.format_exc())
+        staff.append(data["tests"][-1]["output"])
+    try:
+        staff += reap_kernel_processes()
+    except Exception as exc:  # noqa: BLE001 - reported; results.json is still written
+        staff.append(f"checking for kernel processes failed: {type(exc).__name__}: {exc}")
     data["execution_time"] = max(data["execution_time"], int(round(time.perf_counter() - t0)))
     write_results(data, out_path)
+    # stdout is Gradescope's results/stdout: staff only (stdout_visibility "hidden")
     print(json.dumps({k: v for k, v in data.items() if k != "tests"}, ensure_ascii=False))
     for t in data["tests"]:
         print(f"  {t['status']:6}  {t['score']:g}/{t['max_score']:g}  {t['name']}")
+    print("--- for course staff ---")
+    print("\n".join(staff))
     return data
 
 

@@ -18,6 +18,7 @@ import stat
 import subprocess
 import sys
 import sysconfig
+import time
 import zipfile
 from pathlib import Path
 
@@ -190,3 +191,273 @@ def test_broken_and_misnamed_notebooks_fail_with_a_reason(source, tmp_path):
     assert all("'04_computed_torque' (its metadata says so)" in t["output"] for t in other["tests"])
     nothing = _autograder(source, tmp_path / "nothing", {"notes.txt": b"hello"})
     assert nothing["score"] == 0 and "no notebook" in nothing["output"]
+
+
+# ---------------------------------------------------------------------------
+# What the student sees, what staff see, the tier (fast: no kernel)
+# ---------------------------------------------------------------------------
+
+REFUSED = ("the sandbox could not be created: namespaces unavailable: unshare(mount, pid, net, ipc, "
+           "uts namespaces): Operation not permitted (errno 1)")
+ADVICE = "Run the grader where user namespaces are allowed, or pass --no-sandbox"
+
+
+def _report(**kw):
+    from grader import grade
+    from grader.judge import CheckResult
+
+    r = grade.SubmissionReport(notebook="/x/s1/03_gravity_comp_lab.ipynb", student="s1@example.edu",
+                               assignment="03_gravity_comp_lab", max_score=3.0, seed=42,
+                               environment={"python": "3.11.2", "mujoco": "4.0.1"})
+    r.checks = kw.pop("checks", [CheckResult("gc_torque", "gravity-comp torque", True, 2.0, 2.0, "3/3 cases pass"),
+                                 CheckResult("pd_torque", "PD torque", False, 0.0, 1.0, "case 1: off by 2 N·m")])
+    r.score = sum(c.points for c in r.checks)
+    for k, v in kw.items():
+        setattr(r, k, v)
+    return r
+
+
+def _student_view(data: dict) -> str:
+    """Everything Gradescope shows the student: the visible output and visible tests."""
+    assert data["visibility"] == "visible" and data["stdout_visibility"] == "hidden"
+    return "\n".join([data["output"]] + [t["name"] + "\n" + t["output"] for t in data["tests"]
+                                         if t["visibility"] == "visible"])
+
+
+def test_a_grader_error_tells_the_student_and_gives_staff_the_details():
+    r = _report(checks=[], grader_error=REFUSED, sandbox="",
+                errors=[f"not graded: {REFUSED}. {ADVICE} to grade WITHOUT isolation."])
+    data = gradescope.results([r])
+    validate(data)
+    seen = _student_view(data)
+    assert gradescope.STUDENT_GRADER_ERROR in seen and "not graded (the autograder could not run)" in seen
+    for secretish in ("errno", "--no-sandbox", "namespaces", "unshare", "Operation not permitted"):
+        assert secretish not in seen, secretish
+    hidden = [t for t in data["tests"] if t["visibility"] == "hidden"]
+    assert len(hidden) == 1 and hidden[0]["score"] == hidden[0]["max_score"] == 0
+    staff = hidden[0]["output"]
+    assert REFUSED in staff and ADVICE in staff and "sandbox tier: none could run (refused)" in staff
+    assert "seed: 42" in staff and "mujoco: 4.0.1" in staff
+    assert data["score"] == 0 and data["extra_data"]["sandbox_tier"] is None
+    assert data["extra_data"]["notebooks"][0]["grader_error"] == REFUSED
+
+
+def test_a_broken_autograder_still_writes_a_students_message():
+    try:
+        raise FileNotFoundError(2, "No such file or directory", "/autograder/source/day4-autograder.json")
+    except FileNotFoundError as exc:
+        import traceback
+
+        data = gradescope.failed_results(exc, 1.2, traceback.format_exc())
+    validate(data)
+    seen = _student_view(data)
+    assert seen.startswith(gradescope.STUDENT_GRADER_ERROR) and "day4-autograder.json" not in seen
+    assert "day4-autograder.json" in data["tests"][-1]["output"] and "Traceback" in data["tests"][-1]["output"]
+
+
+@pytest.mark.parametrize("tier", ["full", "container", "none"])
+def test_every_results_json_names_the_tier(tier):
+    r = _report(sandbox="OFF (--no-sandbox): the kernel ran unconfined" if tier == "none" else "seccomp: …")
+    r.sandbox_tier = tier
+    data = gradescope.results([r])
+    validate(data)
+    assert data["extra_data"]["sandbox_tier"] == tier
+    assert data["extra_data"]["notebooks"] == [{"notebook": "03_gravity_comp_lab.ipynb", "sandbox_tier": tier,
+                                                "seed": 42, "grader_error": None}]
+    assert f"in the sandbox's {tier} tier" in data["output"]
+    assert data["score"] == 2.0 and "1 check(s) failing" in data["output"]
+    assert all(t["visibility"] == "visible" for t in data["tests"])   # no grader error: nothing hidden
+
+
+def test_the_tier_of_a_grader_without_the_field_comes_from_its_sandbox_line():
+    r = _report(sandbox="OFF (--no-sandbox): the kernel ran unconfined")
+    if hasattr(r, "sandbox_tier"):
+        pytest.skip("the report has its own sandbox_tier")
+    assert gradescope.sandbox_tier(r) == "none"
+    assert gradescope.sandbox_tier(_report(sandbox="namespaces: mount, pid")) == "full"
+    assert gradescope.sandbox_tier(_report(sandbox="")) is None
+
+
+# ---------------------------------------------------------------------------
+# The layout locked before any kernel starts; results.json after every kernel process
+# ---------------------------------------------------------------------------
+
+def _kernel_uid() -> int:
+    from grader.sandbox.launcher import KERNEL_UID_BASE
+
+    return KERNEL_UID_BASE + 987_654
+
+
+def _as_uid(uid: int, fn) -> int:
+    """Run ``fn()`` in a forked child holding ``uid`` (groups cleared); its int is the exit status."""
+    pid = os.fork()
+    if pid == 0:
+        code = 99
+        try:
+            os.setgroups([])
+            os.setgid(uid)
+            os.setuid(uid)
+            code = fn()
+        except BaseException:
+            import traceback
+
+            traceback.print_exc()
+        finally:
+            os._exit(code)
+    return os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])
+
+
+@pytest.fixture
+def open_tmp():
+    """A temporary folder every uid can traverse (pytest's own are 0700: a kernel uid could
+    not reach anything below them, which would hide what lock_down leaves readable)."""
+    import tempfile
+
+    d = Path(tempfile.mkdtemp(prefix="day4-gs-test-"))
+    os.chmod(d, 0o755)
+    yield d
+    shutil.rmtree(d, ignore_errors=True)
+
+
+def _fake_root(tmp_path: Path, autograder_zip: Path) -> Path:
+    root = tmp_path / "autograder"
+    (root / "source").mkdir(parents=True)
+    with zipfile.ZipFile(autograder_zip) as z:
+        z.extractall(root / "source")
+        for i in z.infolist():
+            os.chmod(root / "source" / i.filename, (i.external_attr >> 16) & 0o777 or 0o644)
+    (root / "source" / ".venv").mkdir()
+    (root / "source" / ".venv" / "pyvenv.cfg").write_text("home = /usr/bin\n")
+    for d in ("submission", "results"):
+        (root / d).mkdir(mode=0o755)
+        os.chmod(root / d, 0o755)
+    (root / "submission" / "lab.ipynb").write_text("{}")
+    (root / "submission_metadata.json").write_text('{"users": [{"email": "s1@example.edu"}]}')
+    os.chmod(root / "submission_metadata.json", 0o644)
+    os.chmod(root / "source" / gradescope.SECRET, 0o644)        # as a careless unzip might leave it
+    for p in (root, root / "source"):
+        os.chmod(p, 0o755)
+    return root
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="file modes hide nothing from root: needs a root grader")
+def test_lock_down_leaves_the_kernel_only_what_it_runs_on(autograder_zip, open_tmp):
+    root = _fake_root(open_tmp, autograder_zip)
+    (root / "stray-link").symlink_to(root / "source" / gradescope.SECRET)
+    lines = gradescope.lock_down(root)
+    assert any(line.startswith("results: 755 → 700") for line in lines), lines
+    assert "stray-link: a symbolic link, removed" in lines
+    denied = [root / "source" / gradescope.SECRET, root / "source" / "grader" / "reference.py",
+              root / "source" / gradescope.CONFIG, root / "submission" / "lab.ipynb",
+              root / "submission_metadata.json", root / "source" / "setup.sh"]
+    allowed = [root / "source" / "day4" / "__init__.py", root / "source" / "environment.toml",
+               root / "source" / ".venv" / "pyvenv.cfg"]
+
+    def probe() -> int:
+        bad = 0
+        for p in denied:
+            try:
+                p.read_bytes()
+                bad |= 1
+            except PermissionError:
+                pass
+        for p in allowed:
+            p.read_bytes()
+        for d in (root, root / "source", root / "results"):
+            try:
+                os.listdir(d)
+                bad |= 2
+            except PermissionError:
+                pass
+        try:
+            (root / "results" / "results.json").write_text('{"score": 999}')
+            bad |= 4
+        except PermissionError:
+            pass
+        return bad
+
+    assert _as_uid(_kernel_uid(), probe) == 0
+    assert gradescope.lock_down(root) == []     # nothing left to change
+
+
+def test_symlinked_notebooks_and_folders_are_never_candidates(tmp_path):
+    sub = tmp_path / "submission"
+    (sub / "work").mkdir(parents=True)
+    (sub / "work" / "lab.ipynb").write_text("{}")
+    (sub / "link.ipynb").symlink_to(tmp_path / "elsewhere.ipynb")
+    (tmp_path / "elsewhere.ipynb").write_text("{}")
+    (tmp_path / "outside").mkdir()
+    (tmp_path / "outside" / "03_gravity_comp_lab.ipynb").write_text("{}")
+    (sub / "linked-folder").symlink_to(tmp_path / "outside", target_is_directory=True)
+    (sub / ".hidden").mkdir()
+    (sub / ".hidden" / "x.ipynb").write_text("{}")
+    assert gradescope._candidates(sub) == [sub / "work" / "lab.ipynb"]
+
+
+def _spawn_kernel_process(uid: int) -> int:
+    """A process holding ``uid`` that ignores every catchable signal, in its own session."""
+    pid = os.fork()
+    if pid == 0:
+        try:
+            os.setsid()
+            os.setgroups([])
+            os.setgid(uid)
+            os.setuid(uid)
+            import signal
+            import time
+
+            for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
+                signal.signal(s, signal.SIG_IGN)
+            time.sleep(120)
+        finally:
+            os._exit(0)
+    return pid
+
+
+def _alive(uid: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        try:
+            status = (Path("/proc") / d / "status").read_text() if d.isdigit() else ""
+        except OSError:
+            continue
+        if f"Uid:\t{uid}\t" in status and "State:\tZ" not in status:
+            out.append(int(d))
+    return out
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="kernel uids exist only under a root grader")
+def test_results_json_is_written_only_after_every_kernel_process_is_dead(autograder_zip, open_tmp, monkeypatch):
+    """run(): a 'kernel' process that outlived grading (a sandbox bug) is killed before
+    results.json is written — the moment of writing sees no process of a kernel uid."""
+    import threading
+
+    root = _fake_root(open_tmp, autograder_zip)
+    uid = _kernel_uid()
+    seen_at_write: list[list[int]] = []
+    pids: list[int] = []
+
+    def fake_pinned(path, student, assignment, options=None, *, secret=None):
+        pids.append(_spawn_kernel_process(uid))
+        threading.Thread(target=os.waitpid, args=(pids[-1], 0), daemon=True).start()   # reaped
+        deadline = time.monotonic() + 10
+        while not _alive(uid) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        r = _report()
+        r.notebook = str(path)
+        return r
+
+    real_write = gradescope.write_results
+
+    def spy_write(data, path):
+        seen_at_write.append(_alive(uid))
+        real_write(data, path)
+
+    monkeypatch.setattr(gradescope, "pinned", fake_pinned)
+    monkeypatch.setattr(gradescope, "write_results", spy_write)
+    monkeypatch.setenv(gradescope.SECRET_ENV, "")   # run() sets it; restored afterwards
+    data = gradescope.run(root)
+    assert pids and seen_at_write == [[]]
+    assert not _alive(uid)
+    assert json.loads((root / "results" / "results.json").read_text()) == data
+    assert data["score"] == 2.0
