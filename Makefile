@@ -23,7 +23,8 @@ help:
 	@echo "make check      execute notebooks/ headlessly; public self-checks, the grader's table"
 	@echo "make release    regenerate notebooks/ and src/day4_grav_comp.py from solutions/"
 	@echo "make execute    re-execute solutions/*.ipynb in place, storing their outputs"
-	@echo "make bench      grading benchmark vs issue 10's goals (BENCH_N=20 submissions; exit 1 on a miss)"
+	@echo "make bench      grading benchmark vs issue 10's goals (BENCH_N=20 submissions; exit 1 on a miss),"
+	@echo "                then run_autograder vs the CLI and the container tier's cost (issue 18)"
 	@echo "make student-bundle  dist/day4-student/ + .zip: what students receive (no grader, no solutions)"
 	@echo "make gradescope ASSIGNMENT=03_gravity_comp_lab  dist/gradescope-ASSIGNMENT.zip (autograder)"
 	@echo "make venv       create/update .venv from environment.toml (automatic for the above)"
@@ -75,8 +76,12 @@ ASSIGNMENT ?= 03_gravity_comp_lab
 gradescope: $(STAMP)
 	$(VPY) -m grader gradescope dist/gradescope-$(ASSIGNMENT).zip --assignment $(ASSIGNMENT)
 
+# Every benchmark runs even when one misses a goal; the exit status is 1 if any did.
 bench: $(STAMP)
-	$(VPY) bench/grading_overhead.py
+	@st=0; \
+	$(VPY) bench/grading_overhead.py || st=1; \
+	$(VPY) bench/gradescope_overhead.py || st=1; \
+	exit $$st
 
 lock: $(STAMP)
 	$(PYTHON) tools/bootstrap.py lock

@@ -20,8 +20,8 @@ The assignment is fixed by the zip, never by the notebook: a notebook whose ``da
 metadata or file name names *another* assignment is a graded failure with that reason
 (``grader.grade.Options.assignment``). ``results.json`` follows Gradescope's autograder specification: top-level
 ``score``, ``execution_time`` (s), ``output``, ``visibility``, ``stdout_visibility``,
-``extra_data`` (``sandbox_tier``, the grader's version, per notebook its seed and any grader
-error), ``tests`` — each with ``name``, ``number``, ``score``, ``max_score``, ``status``
+``extra_data`` (``sandbox_tier``, the grader's version, per notebook its tier, seed, grader
+error, duration and stage timings), ``tests`` — each with ``name``, ``number``, ``score``, ``max_score``, ``status``
 (``"passed"``/``"failed"``), ``output``, ``visibility``.
 
 What a student sees and what only staff see (Gradescope's visibility settings): the checks and
@@ -225,7 +225,8 @@ def results(reports: list, *, extra_output: str = "") -> dict:
             "extra_data": {"sandbox_tier": tiers[0] if len(set(tiers)) == 1 else tiers,
                            "grader_version": __version__,
                            "notebooks": [{"notebook": Path(r.notebook).name, "sandbox_tier": t,
-                                          "seed": r.seed, "grader_error": r.grader_error}
+                                          "seed": r.seed, "grader_error": r.grader_error,
+                                          "duration_s": round(r.duration_s, 3), "timings": r.timings}
                                          for r, t in zip(reports, tiers)]},
             "tests": tests}
 

@@ -3,12 +3,11 @@ run in a temporary tree laid out like ``/autograder`` ($DAY4_AUTOGRADER_ROOT), i
 ``results.json`` validated field by field against Gradescope's autograder specification.
 
 What ``setup.sh`` does on Gradescope (``tools/bootstrap.py``: the pins from PyPI into
-``source/.venv``, then ``pip install -e source``) is stood in for without a download:
-``source/.venv`` is a venv whose site-packages are hard links to this repository venv's
-(same pins; the repository's own editable install removed), and ``pip install --no-deps -e
-source`` installs the zip's ``grader`` and ``day4``. So the grader, the grading kernel and its
-sandbox all use the zip's code, as on Gradescope. Hard links are never written through:
-everything pip or Python writes there is a new file."""
+``source/.venv``, then ``pip install -e source``) is stood in for without a download
+(:func:`gradescope_docker.tree.stand_in_venv`: hard links to this venv's packages, the zip's
+``grader`` and ``day4`` installed editable), so the grader, the grading kernel and its sandbox
+all use the zip's code, as on Gradescope. ``tests/test_gradescope_docker.py`` runs the real
+``setup.sh`` in a Debian image under Docker's default profile."""
 from __future__ import annotations
 
 import json
@@ -17,7 +16,6 @@ import shutil
 import stat
 import subprocess
 import sys
-import sysconfig
 import time
 import zipfile
 from pathlib import Path
@@ -27,6 +25,7 @@ import pytest
 
 from grader import gradescope
 from grader.checks import registry
+from gradescope_docker import tree
 
 REPO = Path(__file__).resolve().parent.parent
 ASSIGNMENT = "01_mj_rne"               # the cheapest assignment to grade for real
@@ -85,17 +84,7 @@ def source(autograder_zip, tmp_path_factory) -> Path:
         z.extractall(src)
         for i in z.infolist():
             os.chmod(src / i.filename, (i.external_attr >> 16) & 0o777 or 0o644)
-    venv = src / ".venv"
-    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
-    site = Path(sysconfig.get_paths()["purelib"])
-    fresh = next((venv / "lib").glob("python3*/site-packages"))
-    shutil.rmtree(fresh)
-    subprocess.run(["cp", "-al", str(site), str(fresh)], check=True)
-    for p in list(fresh.glob("__editable__*day4_dynamics*")) + list(fresh.glob("day4_dynamics-*.dist-info")):
-        shutil.rmtree(p) if p.is_dir() else p.unlink()
-    subprocess.run([sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python"), "install", "-q",
-                    "--no-deps", "--no-build-isolation", "--disable-pip-version-check", "--no-input",
-                    "-e", str(src)], check=True, capture_output=True)
+    venv = tree.stand_in_venv(src)
     where = subprocess.run([str(venv / "bin" / "python"), "-c", "import day4, grader; print(day4.__file__); "
                             "print(grader.__file__)"], cwd="/", capture_output=True, text=True, check=True)
     assert where.stdout.split() == [str(src / "day4" / "__init__.py"), str(src / "grader" / "__init__.py")]
@@ -263,7 +252,8 @@ def test_every_results_json_names_the_tier(tier):
     validate(data)
     assert data["extra_data"]["sandbox_tier"] == tier
     assert data["extra_data"]["notebooks"] == [{"notebook": "03_gravity_comp_lab.ipynb", "sandbox_tier": tier,
-                                                "seed": 42, "grader_error": None}]
+                                                "seed": 42, "grader_error": None, "duration_s": 0.0,
+                                                "timings": {}}]
     assert f"in the sandbox's {tier} tier" in data["output"]
     assert data["score"] == 2.0 and "1 check(s) failing" in data["output"]
     assert all(t["visibility"] == "visible" for t in data["tests"])   # no grader error: nothing hidden

@@ -1,0 +1,271 @@
+"""Gradescope benchmark (part of `make bench`): the goals of issue 18 item 4, measured in one run.
+
+    python bench/gradescope_overhead.py [--reps 3] [--json FILE] [NOTEBOOK]
+
+On this machine, with one lab submission (default ``solutions/03_gravity_comp_lab.ipynb``):
+
+1. **run_autograder vs the CLI.** The autograder zip (built now, assignment of the notebook)
+   unpacked into a temporary tree laid out like ``/autograder``, its venv a stand-in for what
+   ``setup.sh`` installs (hard links to ``.venv``: ``tests/gradescope_docker/tree.py``); then,
+   alternating, ``ROOT/run_autograder`` started as Gradescope starts it and ``python -m grader
+   NOTEBOOK --assignment A --gradescope FILE -q`` on a copy of the same notebook. Wall time of
+   each process, median of ``--reps``. Goal: run_autograder within 1 s of the CLI.
+2. **The container tier's added cost.** ``run_autograder`` in the same tree with
+   ``$DAY4_SANDBOX_TIER=container``, with ``=full``, and with the zip switched to
+   ``--no-sandbox`` (tier ``none``), alternating: the grading time results.json records
+   (``extra_data.notebooks[].duration_s``), median. Goal: container − none ≤ 0.1 s; full −
+   none is shown beside it. The container tier runs here only as root, with an interpreter
+   every uid may run (the kernel's fresh uid must reach it): the tree's venv is made from the
+   system's ``python3.X`` when there is one; otherwise the row says why it is n/a.
+
+Every run must grade the solution to full marks (else the row is INVALID: a fast failure is no
+speed-up). One untimed run of each kind comes first. It prints a goal table and exits 1 when a
+goal is missed. Nothing here is a test: speed depends on the machine.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+for p in (REPO, REPO / "tests"):
+    if str(p) not in sys.path:
+        sys.path.insert(0, str(p))
+
+DEFAULT_NOTEBOOK = REPO / "solutions" / "03_gravity_comp_lab.ipynb"
+TIER_ENV = "DAY4_SANDBOX_TIER"
+
+
+# ---------------------------------------------------------------------------
+# Goals: pure logic (tests/test_gradescope_bench.py)
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Goal:
+    key: str
+    text: str
+    limit: float
+    unit: str
+
+
+GOALS = (
+    Goal("autograder_minus_cli_s", "run_autograder on one lab within 1 s of the CLI", 1.0, "s"),
+    Goal("container_minus_none_s", "the container tier adds ≤ 0.1 s per submission", 0.1, "s"),
+)
+
+
+@dataclass(frozen=True)
+class Row:
+    goal: Goal
+    value: float | None
+    status: str          # PASS, MISS, n/a, INVALID
+    note: str = ""
+
+
+def evaluate(measured: dict[str, float | None], notes: dict[str, str] | None = None,
+             invalid: frozenset[str] | set[str] = frozenset()) -> list[Row]:
+    """PASS when ``|value| ≤ limit`` for the within-goal and ``value ≤ limit`` for the added
+    cost; MISS above; n/a when not measured; INVALID when a run behind it graded wrongly."""
+    notes = notes or {}
+    rows = []
+    for g in GOALS:
+        v = measured.get(g.key)
+        if g.key in invalid:
+            status = "INVALID"
+        elif v is None:
+            status = "n/a"
+        else:
+            x = abs(v) if g.key == "autograder_minus_cli_s" else v
+            status = "PASS" if x <= g.limit else "MISS"
+        rows.append(Row(g, v, status, notes.get(g.key, "")))
+    return rows
+
+
+def exit_code(rows: list[Row]) -> int:
+    return 1 if any(r.status in ("MISS", "INVALID") for r in rows) else 0
+
+
+def goal_table(rows: list[Row]) -> str:
+    w = max(len(r.goal.text) for r in rows)
+    lines = [f"{'goal (issue 18)':<{w}}  {'measured':>10}  {'goal':>8}  status", "-" * (w + 32)]
+    for r in rows:
+        v = "n/a" if r.value is None else f"{r.value:+.3f} s"
+        lines.append(f"{r.goal.text:<{w}}  {v:>10}  {'≤ ' + format(r.goal.limit, 'g') + ' s':>8}  {r.status}"
+                     + (f"   ({r.note})" if r.note else ""))
+    return "\n".join(lines)
+
+
+def graded_in(results: dict) -> tuple[float | None, str | None, bool]:
+    """``(duration_s, tier, full marks)`` of one results.json."""
+    nbs = (results.get("extra_data") or {}).get("notebooks") or [{}]
+    full = bool(results.get("tests")) and all(t["status"] == "passed" for t in results["tests"]
+                                                if t.get("visibility") == "visible")
+    return nbs[0].get("duration_s"), nbs[0].get("sandbox_tier"), full
+
+
+def median_difference(a: list[float], b: list[float]) -> float | None:
+    return statistics.median(a) - statistics.median(b) if a and b else None
+
+
+# ---------------------------------------------------------------------------
+# Measurements
+# ---------------------------------------------------------------------------
+
+
+def make_tree(notebook: Path, work: Path, assignment: str, python: str | None) -> Path:
+    from gradescope_docker import tree
+
+    from grader import gradescope
+
+    zip_path = gradescope.build(work / "autograder.zip", assignment)
+    root = work / "autograder"
+    src = root / "source"
+    src.mkdir(parents=True)
+    for d in (work, root, src):
+        os.chmod(d, 0o755)
+    with zipfile.ZipFile(zip_path) as z:
+        z.extractall(src)
+        for i in z.infolist():
+            os.chmod(src / i.filename, (i.external_attr >> 16) & 0o777 or 0o644)
+    for d in src.rglob("*"):
+        if d.is_dir():
+            os.chmod(d, 0o755)
+    tree.stand_in_venv(src, python)
+    shutil.copy(src / "run_autograder", root / "run_autograder")
+    os.chmod(root / "run_autograder", 0o755)
+    return root
+
+
+def run_autograder(root: Path, notebook: Path, *, tier: str | None = None, sandbox: bool = True) -> tuple[float, dict]:
+    for d in ("submission", "results"):
+        shutil.rmtree(root / d, ignore_errors=True)
+        (root / d).mkdir()
+    shutil.copy(notebook, root / "submission" / notebook.name)
+    cfg_path = root / "source" / "day4-autograder.json"
+    cfg = json.loads(cfg_path.read_text())
+    if cfg.get("sandbox", True) != sandbox:
+        cfg["sandbox"] = sandbox
+        os.chmod(cfg_path, 0o600)
+        cfg_path.write_text(json.dumps(cfg))
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("DAY4_", "PYTHONPATH"))}
+    env["DAY4_AUTOGRADER_ROOT"] = str(root)
+    if tier:
+        env[TIER_ENV] = tier
+    t0 = time.perf_counter()
+    p = subprocess.run([str(root / "run_autograder")], cwd=root, env=env, capture_output=True, text=True,
+                       timeout=1200)
+    wall = time.perf_counter() - t0
+    try:
+        return wall, json.loads((root / "results" / "results.json").read_text())
+    except (OSError, ValueError):
+        return wall, {"error": p.stdout[-2000:] + p.stderr[-2000:]}
+
+
+def run_cli(notebook: Path, work: Path, assignment: str) -> tuple[float, dict]:
+    d = work / "cli" / "student"
+    shutil.rmtree(d.parent, ignore_errors=True)
+    d.mkdir(parents=True)
+    shutil.copy(notebook, d / notebook.name)
+    out = work / "cli" / "results.json"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DAY4_")}
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "grader", str(d / notebook.name), "--assignment", assignment,
+                    "--gradescope", str(out), "-q"], cwd=REPO, env=env, capture_output=True, text=True,
+                   timeout=1200)
+    wall = time.perf_counter() - t0
+    try:
+        return wall, json.loads(out.read_text())
+    except (OSError, ValueError):
+        return wall, {}
+
+
+def tier_available() -> tuple[bool, str]:
+    import grader.sandbox as sb
+
+    if not hasattr(sb, "choose_tier"):
+        return False, "this grader has no container tier"
+    if os.geteuid() != 0:
+        return False, "the container tier needs a root grader"
+    return True, ""
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("notebook", nargs="?", type=Path, default=DEFAULT_NOTEBOOK)
+    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args(argv)
+    from gradescope_docker import tree
+
+    import nbformat
+
+    assignment = nbformat.read(args.notebook, as_version=4).metadata["day4"]["assignment"]
+    ok_tier, why_not = tier_available()
+    python = tree.reachable_python() if ok_tier else None
+    if ok_tier and python is None:
+        ok_tier, why_not = False, "no system interpreter every uid may run (the venv's is under a 0700 home)"
+    work = Path(tempfile.mkdtemp(prefix="day4-bench-gs-", dir="/tmp"))
+    measured: dict[str, float | None] = {}
+    notes: dict[str, str] = {}
+    invalid: set[str] = set()
+    raw: dict[str, list] = {"autograder": [], "cli": [], "container": [], "full": [], "none": []}
+    try:
+        root = make_tree(args.notebook, work, assignment, python)
+        kinds = [("autograder", lambda: run_autograder(root, args.notebook)),
+                 ("cli", lambda: run_cli(args.notebook, work, assignment))]
+        if ok_tier:
+            kinds += [("container", lambda: run_autograder(root, args.notebook, tier="container")),
+                      ("full", lambda: run_autograder(root, args.notebook, tier="full")),
+                      ("none", lambda: run_autograder(root, args.notebook, sandbox=False))]
+        for name, fn in kinds:            # untimed: disk caches, the compiled-model cache
+            fn()
+        for rep in range(args.reps):
+            for name, fn in kinds:
+                wall, res = fn()
+                dur, tier, full = graded_in(res)
+                raw[name].append({"wall_s": wall, "duration_s": dur, "tier": tier, "full_marks": full})
+                print(f"  rep {rep + 1}: {name:10} wall {wall:6.2f} s  graded {dur if dur is not None else 'n/a'} s"
+                      f"  tier {tier}  {'full marks' if full else 'NOT FULL MARKS'}", flush=True)
+        a = [r["wall_s"] for r in raw["autograder"]]
+        c = [r["wall_s"] for r in raw["cli"]]
+        measured["autograder_minus_cli_s"] = median_difference(a, c)
+        notes["autograder_minus_cli_s"] = (f"run_autograder {statistics.median(a):.2f} s, CLI "
+                                           f"{statistics.median(c):.2f} s, medians of {args.reps}")
+        if not all(r["full_marks"] for k in ("autograder", "cli") for r in raw[k]):
+            invalid.add("autograder_minus_cli_s")
+        if ok_tier:
+            d = {k: [r["duration_s"] for r in raw[k] if r["duration_s"] is not None] for k in ("container", "full", "none")}
+            measured["container_minus_none_s"] = median_difference(d["container"], d["none"])
+            fn = median_difference(d["full"], d["none"])
+            notes["container_minus_none_s"] = (
+                "graded: " + ", ".join(f"{k} {statistics.median(v):.2f} s" for k, v in d.items() if v)
+                + (f"; full − none {fn:+.3f} s" if fn is not None else ""))
+            wrong = [k for k, want in (("container", "container"), ("full", "full"), ("none", "none"))
+                     if any(r["tier"] != want or not r["full_marks"] for r in raw[k])]
+            if wrong:
+                invalid.add("container_minus_none_s")
+                notes["container_minus_none_s"] += f"; wrong tier or marks in: {', '.join(wrong)}"
+        else:
+            notes["container_minus_none_s"] = why_not
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    rows = evaluate(measured, notes, invalid)
+    print(goal_table(rows))
+    if args.json:
+        args.json.write_text(json.dumps({"measured": measured, "notes": notes, "raw": raw}, indent=1))
+    return exit_code(rows)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

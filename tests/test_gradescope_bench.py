@@ -1,0 +1,53 @@
+"""bench/gradescope_overhead.py (part of ``make bench``): its goals and how it reads a
+results.json. No timing is asserted; the benchmark itself never runs in ``make test``."""
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("day4_bench_gs", REPO / "bench" / "gradescope_overhead.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    yield mod
+    sys.modules.pop(spec.name, None)
+
+
+def test_goals_are_the_issues(bench):
+    assert [(g.text, g.limit) for g in bench.GOALS] == [
+        ("run_autograder on one lab within 1 s of the CLI", 1.0),
+        ("the container tier adds ≤ 0.1 s per submission", 0.1)]
+
+
+def test_within_one_second_either_way_and_an_added_cost_one_way(bench):
+    rows = bench.evaluate({"autograder_minus_cli_s": -0.8, "container_minus_none_s": -0.05})
+    assert [r.status for r in rows] == ["PASS", "PASS"] and bench.exit_code(rows) == 0
+    rows = bench.evaluate({"autograder_minus_cli_s": -1.2, "container_minus_none_s": 0.11})
+    assert [r.status for r in rows] == ["MISS", "MISS"] and bench.exit_code(rows) == 1
+
+
+def test_unmeasured_is_na_and_a_wrong_grade_is_invalid(bench):
+    rows = bench.evaluate({"autograder_minus_cli_s": 0.2}, {"container_minus_none_s": "needs root"},
+                          invalid={"autograder_minus_cli_s"})
+    assert [r.status for r in rows] == ["INVALID", "n/a"] and bench.exit_code(rows) == 1
+    table = bench.goal_table(rows)
+    assert "needs root" in table and "+0.200 s" in table
+    assert bench.exit_code(bench.evaluate({})) == 0      # nothing measured: nothing missed
+
+
+def test_results_json_gives_duration_tier_and_marks(bench):
+    res = {"tests": [{"status": "passed", "visibility": "visible"}, {"status": "failed", "visibility": "hidden"}],
+           "extra_data": {"notebooks": [{"duration_s": 11.5, "sandbox_tier": "container"}]}}
+    assert bench.graded_in(res) == (11.5, "container", True)
+    res["tests"][0]["status"] = "failed"
+    assert bench.graded_in(res)[2] is False
+    assert bench.graded_in({}) == (None, None, False)
+    assert bench.median_difference([3.0, 1.0, 2.0], [1.5]) == 0.5 and bench.median_difference([], [1.0]) is None
