@@ -35,7 +35,7 @@ Inside Gradescope's container, before any kernel starts, :func:`lock_down` makes
 under ``/autograder`` that the kernel has no business reading root-only (``results/``, the
 secret, ``source/grader/``, ``submission/``, the submission metadata); the kernel keeps only
 ``source/day4/``, ``source/.venv`` and ``source/environment.toml``. ``results.json`` is written
-only after :func:`reap_kernel_processes` found no process of a kernel uid alive.
+only after :func:`reap_kernel_processes` found no process of the grading's kernel uids alive.
 """
 from __future__ import annotations
 
@@ -315,25 +315,26 @@ def lock_down(root: Path) -> list[str]:
     return [d for d in done if d]
 
 
-def reap_kernel_processes() -> list[str]:
-    """Before results.json is written: every process of a kernel uid (the ``container`` and
-    ``full`` tiers give each kernel one from ``KERNEL_UID_BASE`` up) must be dead. The sandbox
-    ends them itself; a survivor here is a sandbox bug, killed (``kill(-1)`` as its uid until
-    none is left) and reported to staff. Returns one line per uid found."""
-    if os.geteuid() != 0:
+def reap_kernel_processes(uids) -> list[str]:
+    """Before results.json is written: no process of this grading's kernel uids (``uids``,
+    from the reports) may be alive. The sandbox ends them itself; a survivor here is a sandbox
+    bug, killed (``kill(-1)`` as its uid until none is left) and reported to staff. Only these
+    uids: on a shared machine other graders' kernels have uids from the same range. Returns one
+    line per uid that still had a process."""
+    uids = {int(u) for u in uids or ()}
+    if os.geteuid() != 0 or not uids:
         return []
-    from .sandbox.launcher import KERNEL_UID_BASE
-
     found: dict[int, list[int]] = {}
     for d in os.listdir("/proc"):
         if not d.isdigit():
             continue
         try:
             with open(f"/proc/{d}/status", encoding="ascii", errors="replace") as f:
-                uid = next(int(line.split()[1]) for line in f if line.startswith("Uid:"))
-        except (OSError, StopIteration, ValueError, IndexError):
+                fields_ = dict(line.split(":", 1) for line in f if ":" in line)
+            uid = int(fields_["Uid"].split()[0])
+        except (OSError, KeyError, ValueError, IndexError):
             continue
-        if uid >= KERNEL_UID_BASE:
+        if uid in uids and not fields_.get("State", "").strip().startswith("Z"):
             found.setdefault(uid, []).append(int(d))
     lines = []
     for uid, pids in sorted(found.items()):
@@ -341,6 +342,12 @@ def reap_kernel_processes() -> list[str]:
         lines.append(f"uid {uid}: {len(pids)} process(es) still alive after grading "
                      f"({'killed' if gone else 'COULD NOT BE KILLED'})")
     return lines
+
+
+def kernel_uids(report) -> list[int]:
+    """The uids ``report``'s kernels ran as (``kernel_uids`` of the report, where the grader
+    records them)."""
+    return [int(u) for u in getattr(report, "kernel_uids", None) or []]
 
 
 def _kill_uid(uid: int) -> bool:
@@ -416,13 +423,14 @@ def run(root: Path) -> dict:
     """Grade the submission under ``root`` (``/autograder``) and write its results.json.
 
     Order: the layout locked (:func:`lock_down`) before anything is graded; then the grading;
-    then every kernel process dead (:func:`reap_kernel_processes`); only then results.json
+    then every process of its kernels' uids dead (:func:`reap_kernel_processes`); only then results.json
     (written through a temporary file in the root-only ``results/``). Staff read the details
     on stdout; the student reads results.json."""
     t0 = time.perf_counter()
     src = root / "source"
     out_path = root / "results" / "results.json"
     staff: list[str] = []
+    uids: list[int] = []
     try:
         if os.geteuid() == 0:   # on Gradescope; a non-root run has no kernel uid to hide from
             staff += ["locked: " + line for line in lock_down(root)]
@@ -448,6 +456,7 @@ def run(root: Path) -> dict:
             sandbox = bool(cfg.get("sandbox", True))
             opts = with_options(grade.Options(), sandbox=False) if not sandbox else grade.Options()
             r = pinned(nb, _student(root), assignment, opts, secret=secret)
+            uids = kernel_uids(r)
             if not sandbox:
                 note = ("⚠ graded WITHOUT the kernel sandbox (autograder built with --no-sandbox)"
                         + ("\n" + note if note else ""))
@@ -457,7 +466,7 @@ def run(root: Path) -> dict:
         data = failed_results(exc, time.perf_counter() - t0, traceback.format_exc())
         staff.append(data["tests"][-1]["output"])
     try:
-        staff += reap_kernel_processes()
+        staff += reap_kernel_processes(uids)
     except Exception as exc:  # noqa: BLE001 - reported; results.json is still written
         staff.append(f"checking for kernel processes failed: {type(exc).__name__}: {exc}")
     data["execution_time"] = max(data["execution_time"], int(round(time.perf_counter() - t0)))

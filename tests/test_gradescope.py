@@ -419,7 +419,8 @@ def _alive(uid: int) -> list[int]:
 @pytest.mark.skipif(os.geteuid() != 0, reason="kernel uids exist only under a root grader")
 def test_results_json_is_written_only_after_every_kernel_process_is_dead(autograder_zip, open_tmp, monkeypatch):
     """run(): a 'kernel' process that outlived grading (a sandbox bug) is killed before
-    results.json is written — the moment of writing sees no process of a kernel uid."""
+    results.json is written — the moment of writing sees no process of the grading's kernel
+    uid — and another grader's kernel on the same machine is left alone."""
     import threading
 
     root = _fake_root(open_tmp, autograder_zip)
@@ -430,11 +431,12 @@ def test_results_json_is_written_only_after_every_kernel_process_is_dead(autogra
     def fake_pinned(path, student, assignment, options=None, *, secret=None):
         pids.append(_spawn_kernel_process(uid))
         threading.Thread(target=os.waitpid, args=(pids[-1], 0), daemon=True).start()   # reaped
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 30
         while not _alive(uid) and time.monotonic() < deadline:
             time.sleep(0.01)
         r = _report()
         r.notebook = str(path)
+        r.kernel_uids = [uid]
         return r
 
     real_write = gradescope.write_results
@@ -443,11 +445,20 @@ def test_results_json_is_written_only_after_every_kernel_process_is_dead(autogra
         seen_at_write.append(_alive(uid))
         real_write(data, path)
 
+    other = uid + 1                      # a neighbour's kernel on a shared machine: not ours
+    bystander = _spawn_kernel_process(other)
+    threading.Thread(target=os.waitpid, args=(bystander, 0), daemon=True).start()
+    deadline = time.monotonic() + 30
+    while not _alive(other) and time.monotonic() < deadline:
+        time.sleep(0.01)
     monkeypatch.setattr(gradescope, "pinned", fake_pinned)
     monkeypatch.setattr(gradescope, "write_results", spy_write)
     monkeypatch.setenv(gradescope.SECRET_ENV, "")   # run() sets it; restored afterwards
-    data = gradescope.run(root)
-    assert pids and seen_at_write == [[]]
-    assert not _alive(uid)
+    try:
+        data = gradescope.run(root)
+        assert pids and seen_at_write == [[]]
+        assert not _alive(uid) and _alive(other) == [bystander]   # another grader's kernel lives on
+    finally:
+        os.kill(bystander, 9)
     assert json.loads((root / "results" / "results.json").read_text()) == data
     assert data["score"] == 2.0

@@ -209,7 +209,8 @@ def env(tmp_path_factory, request) -> Env:
             e.timings["setup_sh_s"] = secs
         plan = [Run(c, p, ctl) for c, p, ctl in _plan(kind)]
         t0 = time.monotonic()
-        with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
+        # two containers at a time; the emulation's cases share one /autograder tree: in turn
+        with concurrent.futures.ThreadPoolExecutor(max_workers=2 if kind == "docker" else 1) as pool:
             for r in pool.map(lambda r: _execute(r, e, work, img, root), plan):
                 e.runs[r.key] = r
                 sc = r.results.get("score") if r.results else None
