@@ -33,7 +33,6 @@ import subprocess
 import sys
 import tempfile
 import time
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -129,21 +128,9 @@ def make_tree(notebook: Path, work: Path, assignment: str, python: str | None) -
     from grader import gradescope
 
     zip_path = gradescope.build(work / "autograder.zip", assignment)
+    os.chmod(work, 0o755)
     root = work / "autograder"
-    src = root / "source"
-    src.mkdir(parents=True)
-    for d in (work, root, src):
-        os.chmod(d, 0o755)
-    with zipfile.ZipFile(zip_path) as z:
-        z.extractall(src)
-        for i in z.infolist():
-            os.chmod(src / i.filename, (i.external_attr >> 16) & 0o777 or 0o644)
-    for d in src.rglob("*"):
-        if d.is_dir():
-            os.chmod(d, 0o755)
-    tree.stand_in_venv(src, python)
-    shutil.copy(src / "run_autograder", root / "run_autograder")
-    os.chmod(root / "run_autograder", 0o755)
+    tree.stand_in_venv(tree.unpack(zip_path, root), python)
     return root
 
 

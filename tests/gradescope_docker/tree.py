@@ -14,15 +14,14 @@ from pathlib import Path
 SYSTEM_PATH = "/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin"
 
 
-def install(zip_path: Path, log) -> tuple[Path, float]:
-    """``(ROOT, setup.sh seconds)``; ROOT is ``/tmp/day4-gs-emu-*/autograder``."""
-    top = Path(tempfile.mkdtemp(prefix="day4-gs-emu-", dir="/tmp"))
-    os.chmod(top, 0o755)
-    root = top / "autograder"
+def unpack(zip_path: Path, root: Path) -> Path:
+    """``root`` laid out as Gradescope lays out ``/autograder`` before ``setup.sh``: the zip in
+    ``root/source`` (its file modes kept, folders 0755), ``run_autograder`` copied to ``root``.
+    Returns ``root/source``."""
     src = root / "source"
     src.mkdir(parents=True)
-    os.chmod(root, 0o755)
-    os.chmod(src, 0o755)
+    for d in (root, src):
+        os.chmod(d, 0o755)
     with zipfile.ZipFile(zip_path) as z:
         z.extractall(src)
         for i in z.infolist():
@@ -32,6 +31,15 @@ def install(zip_path: Path, log) -> tuple[Path, float]:
             os.chmod(d, 0o755)
     (root / "run_autograder").write_bytes((src / "run_autograder").read_bytes())
     os.chmod(root / "run_autograder", 0o755)
+    return src
+
+
+def install(zip_path: Path, log) -> tuple[Path, float]:
+    """``(ROOT, setup.sh seconds)``; ROOT is ``/tmp/day4-gs-emu-*/autograder``."""
+    top = Path(tempfile.mkdtemp(prefix="day4-gs-emu-", dir="/tmp"))
+    os.chmod(top, 0o755)
+    root = top / "autograder"
+    src = unpack(zip_path, root)
     # the system's Python first (setup.sh takes the first 3.11-3.13 on PATH): an interpreter
     # under a 0700 home would be out of the kernel uid's reach
     env = {k: v for k, v in os.environ.items() if not k.startswith(("DAY4_", "PYTHON", "VIRTUAL_ENV"))}
