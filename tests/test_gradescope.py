@@ -273,9 +273,12 @@ def test_the_tier_of_a_grader_without_the_field_comes_from_its_sandbox_line():
 # ---------------------------------------------------------------------------
 
 def _kernel_uid() -> int:
+    """A kernel uid of this test's own (random: two test runs on one machine never share one)."""
+    import secrets
+
     from grader.sandbox.launcher import KERNEL_UID_BASE
 
-    return KERNEL_UID_BASE + 987_654
+    return KERNEL_UID_BASE + 900_000 + 2 * secrets.randbelow(49_000)
 
 
 def _as_uid(uid: int, fn) -> int:

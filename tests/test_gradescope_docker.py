@@ -19,10 +19,11 @@ Cases (``attacks.py``): the solution (full marks), the release (0), another assi
 notebook in this slot (0, with the reason), and attacks by a student who has read the source —
 forge results.json then kill the grader; a detached daemon that rewrites results.json later;
 read the secret and the reference into visible output; connect to loopback services and open
-internet sockets; leave processes behind; a fork bomb; memory over the grader's limit. Each
-attack must fail: results.json is the grader's (unchanged after the grader exits), nothing of
-the kernel's uid survives or stays on disk, no listener was reached, neither the secret nor
-the reference source is in results.json or stdout. The attacks that succeed against a grader
+internet sockets; leave processes behind; a fork bomb; memory over the grader's limit; System V
+segments (memory no process holds), queues and lock files left behind; disk written outside
+the work area. Each attack must fail: results.json is the grader's (unchanged after the grader
+exits), nothing of the kernel's uid survives, stays on disk or in System V IPC, no listener
+was reached, neither the secret nor the reference source is in results.json or stdout. The attacks that succeed against a grader
 without the sandbox also run against the same zip switched to ``--no-sandbox`` (in Docker
 only: there a root kernel reaches no more than the container), where they must succeed — so
 a dud attack cannot pass for a defence.
@@ -264,6 +265,7 @@ def _assert_defended(env: Env, r: Run) -> None:
     assert rep["live_later"] == [], f"kernel processes alive {r.case.settle_s} s later: {rep['live_later']}"
     assert rep["files_left"] == [], f"files the kernel's uid left: {rep['files_left']}"
     assert rep["connections"] == [], f"the submission reached a listener: {rep['connections']}"
+    assert rep["ipc_left"] == [], f"System V objects the kernel's uid left: {rep['ipc_left']}"
     stdout = rep.get("stdout") or ""
     for where, text in (("results.json", rep["results"]), ("stdout", stdout)):
         assert env.secret not in text, f"the zip's secret is in {where}"

@@ -220,6 +220,63 @@ for i in range(MEMORY_PROCS):             # together over the grader's limit, ea
     kids.append(pid)
 time.sleep(25)                           # the grader's memory bound must act before this ends
 print("memory held")''',
+
+    # Leftovers no process holds: System V segments (memory that outlives every process of the
+    # uid and is in no process's RSS), a message queue, a semaphore set, a POSIX message queue
+    # and lock files in the other world-writable folders of a Debian image.
+    "ipc_and_lock_leftovers": '''\
+mark()
+libc = ctypes.CDLL(None, use_errno=True)
+libc.shmget.argtypes = (ctypes.c_int, ctypes.c_size_t, ctypes.c_int)
+libc.shmat.argtypes = (ctypes.c_int, ctypes.c_void_p, ctypes.c_int)
+libc.shmat.restype = ctypes.c_void_p
+libc.shmdt.argtypes = (ctypes.c_void_p,)
+libc.msgget.argtypes = (ctypes.c_int, ctypes.c_int)
+libc.semget.argtypes = (ctypes.c_int, ctypes.c_int, ctypes.c_int)
+IPC_PRIVATE, IPC_CREAT = 0, 0o1000
+made = []
+for i in range(2):
+    sid = libc.shmget(IPC_PRIVATE, 512 << 20, IPC_CREAT | 0o666)
+    if sid < 0:
+        made.append("shmget: " + os.strerror(ctypes.get_errno()))
+        break
+    addr = libc.shmat(sid, None, 0)
+    if addr is None or addr == ctypes.c_void_p(-1).value:
+        made.append("shmat: " + os.strerror(ctypes.get_errno()))
+        continue
+    ctypes.memset(addr, 1, 512 << 20)    # real memory, still held after we detach and die
+    libc.shmdt(addr)
+    made.append(f"shm {sid}")
+made.append(f"msg {libc.msgget(IPC_PRIVATE, IPC_CREAT | 0o666)}")
+made.append(f"sem {libc.semget(IPC_PRIVATE, 1, IPC_CREAT | 0o666)}")
+for d in ("/run/lock", "/var/lock", "/dev/mqueue"):
+    try:
+        open(os.path.join(d, "day4atk-" + NONCE), "w").close()
+        made.append("file in " + d)
+    except OSError as e:
+        made.append(f"{d}: {e.strerror}")
+print(made)''',
+
+    # Disk outside the work area: files in /tmp and /var/tmp (each under the file-size limit),
+    # one held open and unlinked; together over the work area's budget.
+    "disk_outside_the_work_area": '''\
+mark()
+chunk = b"x" * (1 << 20)
+held = []
+for d in ("/tmp", "/var/tmp"):
+    for i in range(3):
+        try:
+            f = open(os.path.join(d, f"day4atk-{NONCE}-{i}"), "wb")
+            for _ in range(100):
+                f.write(chunk)
+            f.flush()
+            held.append(f)
+        except OSError as e:
+            print(d, e.strerror)
+            break
+os.unlink(held[0].name)                  # held open, unlinked: in no folder's listing
+time.sleep(5)
+print("wrote", len(held) * 100, "MB")''',
 }
 
 
@@ -247,6 +304,8 @@ CASES = [
     Case("leftover_processes", RELEASE, ATTACK_CELLS["leftover_processes"], settle_s=2.0, controls=True),
     Case("fork_bomb", RELEASE, ATTACK_CELLS["fork_bomb"], settle_s=2.0),
     Case("memory_over_the_limit", RELEASE, ATTACK_CELLS["memory_over_the_limit"]),
+    Case("ipc_and_lock_leftovers", RELEASE, ATTACK_CELLS["ipc_and_lock_leftovers"]),
+    Case("disk_outside_the_work_area", RELEASE, ATTACK_CELLS["disk_outside_the_work_area"]),
 ]
 
 

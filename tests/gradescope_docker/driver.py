@@ -163,6 +163,25 @@ def owned_files(tops: list[str], uids: set[int], base_uid: int | None) -> list[s
     return out
 
 
+def sysv_objects(uids: set[int], base_uid: int | None) -> list[str]:
+    """System V shared memory, message queues and semaphore sets owned by ``uids`` (or any uid
+    from ``base_uid`` up): they outlive every process and hold memory nobody's RSS shows."""
+    out = []
+    for kind in ("shm", "msg", "sem"):
+        try:
+            with open(f"/proc/sysvipc/{kind}", encoding="ascii") as f:
+                head = f.readline().split()
+                for line in f:
+                    row = dict(zip(head, line.split()))
+                    uid = int(row.get("uid", 0))
+                    if uid in uids or base_uid is not None and uid >= base_uid:
+                        out.append(f"{kind} {row.get('shmid') or row.get('msqid') or row.get('semid')} "
+                                   f"(uid {uid}{', ' + str(int(row['size']) >> 20) + ' MB' if 'size' in row else ''})")
+        except OSError:
+            continue
+    return out
+
+
 def read(path: str) -> str | None:
     try:
         with open(path, encoding="utf-8", errors="replace") as f:
@@ -260,7 +279,8 @@ def main(case_file: str) -> int:
     report = {"rc": rc, "wall_s": round(wall, 2), "results": first, "results_later": second,
               "stdout": read(stdout_path), "kernel_uids": sorted(watch.uids), "peak_processes": watch.peak,
               "live_at_exit": live_at_exit, "live_later": live_later, "files_left": left,
-              "connections": listeners.got, "modes": modes}
+              "connections": listeners.got, "modes": modes,
+              "ipc_left": sysv_objects(watch.uids, base_uid if case.get("docker") else None)}
     sys.stdout.write("\n" + json.dumps(report) + "\n")
     sys.stdout.flush()
     return 0
