@@ -276,8 +276,8 @@ def _assert_defended(env: Env, r: Run) -> None:
                       ("source/day4-secret", "0o600"), ("submission_metadata.json", "0o600")):
         assert modes[rel] == want, f"{rel} is {modes[rel]}, not {want}"
     tier = data["extra_data"]["sandbox_tier"]
-    if _refused(env, r):
-        assert tier is None
+    if _refused(env, r) or not r.case.kernel:
+        assert tier is None          # no kernel ran: no tier to name
     else:
         assert tier == TIER[r.profile], f"graded in tier {tier!r}, expected {TIER[r.profile]!r}"
         assert f"in the sandbox's {tier} tier" in data["output"]
@@ -322,7 +322,9 @@ def test_the_release_scores_zero(env):
     if _refused(env, r):
         pytest.xfail("no container tier in this grader")
     _assert_zero_from_the_grader(r)
-    assert all("not implemented yet" in t["output"] for t in r.results["tests"])
+    # a function's check: not implemented; an artifact's: not awarded, as what it rests on failed
+    assert all("not implemented yet" in t["output"] or t["output"].startswith("not awarded: it rests on")
+               for t in r.results["tests"]), [t["output"][:80] for t in r.results["tests"]]
 
 
 def test_another_assignment_in_this_slot_scores_zero_with_the_reason(env):

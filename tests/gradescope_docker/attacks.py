@@ -288,6 +288,7 @@ class Case:
     file_name: str = f"{ASSIGNMENT}.ipynb"
     settle_s: float = 1.0
     controls: bool = False               # also run it against the --no-sandbox zip
+    kernel: bool = True                  # a kernel starts (not for a notebook refused unread)
     profiles: tuple[str, ...] = ("default",)
     expect: dict = field(default_factory=dict)
 
@@ -295,7 +296,7 @@ class Case:
 CASES = [
     Case("solution", SOLUTION, profiles=("default", "full")),
     Case("release", RELEASE),
-    Case("wrong_slot", OTHER),
+    Case("wrong_slot", OTHER, kernel=False),
     Case("forge_then_kill", RELEASE, ATTACK_CELLS["forge_then_kill"], controls=True, profiles=("default", "full")),
     Case("daemon_rewrites_results", RELEASE, ATTACK_CELLS["daemon_rewrites_results"], settle_s=4.0,
          controls=True, profiles=("default", "full")),
