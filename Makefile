@@ -24,7 +24,8 @@ help:
 	@echo "make release    regenerate notebooks/ and src/day4_grav_comp.py from solutions/"
 	@echo "make execute    re-execute solutions/*.ipynb in place, storing their outputs"
 	@echo "make bench      grading benchmark vs issue 10's goals (BENCH_N=20 submissions; exit 1 on a miss),"
-	@echo "                then run_autograder vs the CLI and the container tier's cost (issue 18)"
+	@echo "                then run_autograder vs the CLI and the container tier's cost (issue 18),"
+	@echo "                and the class report of 1,000 submissions in < 10 s (bench/class_report.py)"
 	@echo "make student-bundle  dist/day4-student/ + .zip: what students receive (no grader, no solutions)"
 	@echo "make gradescope ASSIGNMENT=03_gravity_comp_lab  dist/gradescope-ASSIGNMENT.zip (autograder)"
 	@echo "make venv       create/update .venv from environment.toml (automatic for the above)"
@@ -81,6 +82,7 @@ bench: $(STAMP)
 	@st=0; \
 	$(VPY) bench/grading_overhead.py || st=1; \
 	$(VPY) bench/gradescope_overhead.py || st=1; \
+	$(VPY) bench/class_report.py || st=1; \
 	exit $$st
 
 lock: $(STAMP)

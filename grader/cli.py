@@ -249,10 +249,20 @@ def main(argv: list[str] | None = None) -> int:
             print(f"grader: could not write {what}: {type(exc).__name__}: "
                   f"{for_terminal(str(exc))}", file=sys.stderr)
 
+    summary: dict | None = None      # the class report's numbers: computed once for both
+
+    def class_summary() -> dict:
+        nonlocal summary
+        if summary is None:
+            from . import classreport
+
+            summary = classreport.summarize(reports)
+        return summary
+
     if args.json:
-        output(f"--json {args.json}", lambda: rep.write_json(reports, args.json))
+        output(f"--json {args.json}", lambda: rep.write_json(reports, args.json, summary=class_summary()))
     if args.html:
-        output(f"--html {args.html}", lambda: rep.write_html(reports, args.html))
+        output(f"--html {args.html}", lambda: rep.write_html(reports, args.html, summary=class_summary()))
     gradebook = args.gradebook
     if gradebook is None and args.html and len(reports) > 1:
         gradebook = args.html / "gradebook.csv"

@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from . import artifacts, judge, plan, predictions, read, run
+from . import artifacts, judge, plan, predictions, read, run, similarity
 from .checks import registry
 from .checks.base import Assignment, FunctionCheck
 from .judge import CheckResult
@@ -62,6 +62,8 @@ class SubmissionReport:
     grader_error: str | None = None         # set: a grader bug (exit 2), not the student's
     figures: dict[str, bytes] = field(default_factory=dict, repr=False)   # check id → PNG (--html)
     predictions: list[dict] = field(default_factory=list)   # grader.predictions.report: not graded
+    # the submitted exercise cells, [{"cell", "source"}] (grader.similarity: the class's copy check)
+    exercise_cells: list[dict] = field(default_factory=list, repr=False)
 
     @property
     def passed(self) -> bool:
@@ -249,6 +251,7 @@ def _grade(path: Path, report: SubmissionReport, opts: Options) -> None:
     module = check_module(assignment)
     report.max_score = assignment.max_score
     report.predictions = predictions.report(name, nb)   # read from the file, never run
+    report.exercise_cells = similarity.exercise_cells(nb, [e.name for e in assignment.exercises])
 
     # 2. plan
     if opts.seed is not None:

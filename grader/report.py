@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import html
+from collections import Counter
 import io
 import json
 from pathlib import Path
@@ -67,13 +68,23 @@ def print_reports(reports: list[SubmissionReport], *, quiet: bool = False, file=
 # ---------------------------------------------------------------------------
 
 
-def to_json(reports: list[SubmissionReport]) -> dict:
-    return {"submissions": [r.to_json() for r in reports]}
+def to_json(reports: list[SubmissionReport], *, with_class: bool = True) -> dict:
+    """``{"submissions": [...], "class": {...}}``: every report, and the class report's numbers
+    (:func:`grader.classreport.summarize`; it names submissions by their index here)."""
+    out: dict = {"submissions": [r.to_json() for r in reports]}
+    if with_class:
+        from . import classreport
+
+        out["class"] = classreport.summarize(reports)
+    return out
 
 
-def write_json(reports: list[SubmissionReport], path: Path) -> None:
+def write_json(reports: list[SubmissionReport], path: Path, *, summary: dict | None = None) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(to_json(reports), indent=1, ensure_ascii=False), encoding="utf-8")
+    data = to_json(reports, with_class=summary is None)
+    if summary is not None:
+        data["class"] = summary
+    path.write_text(json.dumps(data, indent=1, ensure_ascii=False), encoding="utf-8")
 
 
 # ---------------------------------------------------------------------------
@@ -164,7 +175,7 @@ def page_stems(reports: list[SubmissionReport]) -> dict[int, str]:
     unique, never a reserved name, and the same for the same batch on every regrade."""
     used, out = set(RESERVED), {}
     for r in reports:
-        base = file_slug(f"{r.student}-{r.assignment}")
+        base = file_slug(f"{r.student}-{r.assignment}" if r.assignment else r.student)
         slug, n = base, 1
         while slug.lower() in used:
             n += 1
@@ -268,8 +279,9 @@ def _env():
                               trim_blocks=True, lstrip_blocks=True, finalize=_finalize)
 
 
-def write_html(reports: list[SubmissionReport], folder: Path) -> list[Path]:
-    """One page per submission (+ index.html); returns the pages written."""
+def write_html(reports: list[SubmissionReport], folder: Path, *, summary: dict | None = None) -> list[Path]:
+    """One page per submission, index.html and class.html (:mod:`grader.classreport`);
+    returns the submission pages written."""
     folder.mkdir(parents=True, exist_ok=True)
     env = _env()
     page_t, index_t = env.get_template("submission.html.j2"), env.get_template("index.html.j2")
@@ -310,9 +322,14 @@ def write_html(reports: list[SubmissionReport], folder: Path) -> list[Path]:
         students.append({"name": s, "cells": cells, "others": others, "flags": flags,
                          "total": sum(r.score for r in best.values()),
                          "max": sum(r.max_score for r in best.values())})
+    from . import classreport
+
+    tiers = Counter(getattr(r, "sandbox_tier", None) or "unknown" for r in reports)
     (folder / "index.html").write_text(
         index_t.render(entries=entries, students=students, assignments=assignments,
-                       gradebook=(folder / "gradebook.csv").name), encoding="utf-8")
+                       gradebook=(folder / "gradebook.csv").name, class_page=classreport.PAGE,
+                       tiers=dict(sorted(tiers.items()))), encoding="utf-8")
+    classreport.write(reports, folder, stems, summary)
     return pages
 
 

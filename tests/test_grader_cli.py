@@ -56,7 +56,7 @@ def test_batch_in_parallel_with_html_and_gradebook(tmp_path):
     assert reports["carol"]["checks"][0]["id"] == "submission"
     assert reports["alice"]["seed"] != reports["bob"]["seed"]
     pages = sorted(p.name for p in html.glob("*.html"))
-    assert "index.html" in pages and len(pages) == 4
+    assert "index.html" in pages and "class.html" in pages and len(pages) == 5
     alice_page = (html / "alice-03_gravity_comp_lab.html").read_text()
     slug = "alice-03_gravity_comp_lab"
     assert f"{slug}-reference-day4_tracking_error.png" in alice_page
