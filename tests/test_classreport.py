@@ -155,6 +155,11 @@ def test_every_link_of_the_class_page_resolves_and_every_figure_is_a_png(batch, 
     assert len(arm) >= 3 and all(Path(h.split("#")[0]).name in {x.name for x in pages} for h in arm)
     text = " ".join(p.text)
     assert "armature forgotten: 3 of 8" in text and "never a penalty" in text
+    # the sandbox tier is on every page (issue 18): the class page, the index, each feedback page
+    lab2 = next(x for x in pages if x.name.startswith("lab2-"))
+    assert "sandbox tier: <b>full</b>" in lab2.read_text() and "memory" in lab2.read_text()
+    assert all("sandbox tier: <b>" in x.read_text() for x in pages)
+    assert "sandbox: full 1, unknown 9" in page.read_text() and "full 1" in (tmp_path / "index.html").read_text()
 
 
 HOSTILE = '<img src=x onerror=alert(1)>=HYPERLINK("http://evil/?"&A1)'
