@@ -150,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cell-timeout", type=float, metavar="S", help="override [grading] cell_timeout")
     p.add_argument("--timeout", type=float, metavar="S", help="override [grading] total_timeout")
     p.add_argument("--probe-timeout", type=float, metavar="S", help="override [grading] probe_timeout")
+    p.add_argument("--memory-limit", type=int, metavar="MB",
+                   help="override [grading] memory_limit_mb (all of a kernel's processes together)")
     p.add_argument("--interrupt-grace", type=float, metavar="S",
                    help="seconds a kernel gets to answer after a timeout interrupt before it is "
                         "killed and restarted (default 5)")
@@ -167,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error("-j must be at least 1")
-    for name in ("cell_timeout", "timeout", "probe_timeout", "interrupt_grace"):
+    for name in ("cell_timeout", "timeout", "probe_timeout", "interrupt_grace", "memory_limit"):
         v = getattr(args, name)
         if v is not None and v <= 0:
             parser.error(f"--{name.replace('_', '-')} must be positive")
@@ -199,20 +201,23 @@ def main(argv: list[str] | None = None) -> int:
         limits = replace(limits, probe_timeout=args.probe_timeout)
     if args.interrupt_grace:
         limits = replace(limits, grace_s=args.interrupt_grace)
+    if args.memory_limit:
+        limits = replace(limits, memory_mb=args.memory_limit)
     options = Options(limits=limits, seed=args.seed, keep=args.keep, keep_figures=args.html is not None)
     if args.no_sandbox:
         options = replace(options, sandbox=False)
         print("⚠ --no-sandbox: student code runs WITHOUT isolation; every report says so",
               file=sys.stderr)
     else:
-        from .sandbox import self_test
+        from .sandbox import choose_tier
 
-        ok, why = self_test()
-        if not ok:
-            print(f"grader: refusing to grade: the kernel sandbox is unavailable here ({why}). "
-                  f"Run where user namespaces are allowed, or pass --no-sandbox to grade without "
-                  f"isolation.", file=sys.stderr)
+        tier, why = choose_tier()
+        if tier is None:
+            print(f"grader: refusing to grade: no kernel sandbox can run here ({why}). Run where "
+                  f"user namespaces are allowed or as root in a container, or pass --no-sandbox "
+                  f"to grade without isolation.", file=sys.stderr)
             return 2
+        options = replace(options, tier=tier)
     if secret is None:  # one nonce for the whole run, shared by every worker
         from .plan import load_secret
 

@@ -92,7 +92,11 @@ class Evidence:
     metrics: list[dict] = field(default_factory=list)
     files: dict[str, WorkFile | str] = field(default_factory=dict)  # rel path → file or why not
     sandbox: str = ""
+    tier: str = ""                                  # "full" | "container" | "none"
     restarts: int = 0
+    cpu_accounting: str = ""                        # how timings["kernel_cpu_s"] was counted
+    waited_s: float = 0.0                           # kernels' time waiting for a core (not counted)
+    rerun_candidate: str = ""                       # a wall-clock timeout on a loaded machine
     timings: dict[str, float] = field(default_factory=dict)
     channel_problems: list[str] = field(default_factory=list)
 

@@ -39,6 +39,7 @@ from .checks import registry
 from .checks.base import Assignment, FunctionCheck
 from .judge import CheckResult
 from .read import NotebookError
+from .sandbox import box as sandbox_box
 from .sandbox import policy, scan
 
 __all__ = ["CheckResult", "NotebookError", "Options", "SubmissionReport", "grade_notebook"]
@@ -58,6 +59,9 @@ class SubmissionReport:
     seed: int | None = None
     cell_errors: list[dict] = field(default_factory=list)
     sandbox: str = ""
+    sandbox_tier: str | None = None         # "full" | "container" | "none"; None: not run
+    limits_hit: list[dict] = field(default_factory=list)   # [{"kind", "detail"}] (INTERFACES)
+    rerun: str | None = None                # why it was graded a second time (a loaded machine)
     timings: dict[str, float] = field(default_factory=dict)   # s, per stage
     grader_error: str | None = None         # set: a grader bug (exit 2), not the student's
     figures: dict[str, bytes] = field(default_factory=dict, repr=False)   # check id → PNG (--html)
@@ -84,6 +88,7 @@ class Options:
     secret: bytes | None = None      # the hidden-case secret (else plan.load_secret())
     assignment: str | None = None    # fixed by where the notebook was submitted
     sandbox: bool = True             # False only by an explicit --no-sandbox
+    tier: str | None = None          # None: the best tier this machine allows (sandbox.choose_tier)
     keep: bool = False               # keep the temporary folder (debugging)
     keep_figures: bool = False       # put the submitted PNGs in the report (for --html)
 
@@ -207,10 +212,18 @@ def grade_notebook(path: str | os.PathLike, student: str | None = None,
     try:
         report.environment = environment()
         _grade(path, report, opts)
-    except run.SandboxUnavailable as exc:
+        if report.rerun is not None:   # graded again once: this machine's load, not the student
+            why = report.rerun
+            report = SubmissionReport(notebook=str(path), student=student,
+                                      assignment=opts.assignment or path.stem)
+            report.environment = environment()
+            _grade(path, report, opts, rerun=why)
+    except (run.SandboxUnavailable, SandboxRefused) as exc:
         report.grader_error = str(exc)
-        report.errors.append(f"not graded: {exc}. Run the grader where user namespaces are allowed, "
-                             f"or pass --no-sandbox to grade WITHOUT isolation (every report then says so).")
+        report.limits_hit.append({"kind": "sandbox_refused", "detail": str(exc)[:300]})
+        report.errors.append(f"not graded: {exc}. Run the grader where user namespaces are allowed "
+                             f"(or as root in a container), or pass --no-sandbox to grade WITHOUT "
+                             f"isolation (every report then says so).")
     except Exception as exc:
         report.grader_error = f"{type(exc).__name__}: {exc}"
         report.errors.append("grader error (not your fault; tell the course staff): " +
@@ -221,7 +234,26 @@ def grade_notebook(path: str | os.PathLike, student: str | None = None,
     return report
 
 
-def _grade(path: Path, report: SubmissionReport, opts: Options) -> None:
+class SandboxRefused(RuntimeError):
+    """No sandbox tier can run on this machine; nothing is graded (unless --no-sandbox)."""
+
+
+def sandbox_tier(opts: Options) -> str:
+    """The tier this grading uses: ``none`` by --no-sandbox, else the one asked for, else the
+    best the machine allows; :class:`SandboxRefused` when there is none."""
+    if not opts.sandbox:
+        return "none"
+    from .sandbox import choose_tier
+
+    if opts.tier is not None:
+        return opts.tier
+    tier, why = choose_tier()
+    if tier is None:
+        raise SandboxRefused(f"the sandbox could not be created: {why}")
+    return tier
+
+
+def _grade(path: Path, report: SubmissionReport, opts: Options, rerun: str | None = None) -> None:
     known = set(registry.assignments())
     fixed = opts.assignment
     if fixed is not None and fixed not in known:
@@ -269,18 +301,37 @@ def _grade(path: Path, report: SubmissionReport, opts: Options) -> None:
     code, defined = code_sources(nb), defined_functions(nb)
 
     # 3. run
+    tier = sandbox_tier(opts)
+    report.sandbox_tier = tier
+    lim = opts.limits
     layout = policy.Layout(Path(tempfile.mkdtemp(prefix="day4-grade-")))
+    box = sandbox_box.Sandbox(layout, tier, memory_mb=lim.memory_mb, nproc=lim.nproc,
+                              area_mb=lim.work_mb, area_inodes=lim.work_entries, tmp_mb=lim.tmp_mb)
     try:
-        run.prepare(layout, text, path.name)
+        box.seed = run.prepare(layout, text, path.name)
+        box.prepare()
         git_dir = git_toplevel(path.parent)
         env = policy.kernel_env(layout, git_sha=_head(git_dir))
         n_outputs = _n_outputs(fchecks, cases)
-        evidence = run.run(nb, layout, opts.limits, env, cases, n_outputs, sandbox=opts.sandbox)
+        evidence = run.run(nb, box, lim, env, cases, n_outputs)
         t_cmp = time.perf_counter()
         report.sandbox = evidence.sandbox
+        if tier != "none":
+            report.sandbox += f"; tier {tier}; {box.cgroup.describe()}"
+            if box.can_discount_waiting():
+                report.sandbox += "; time limits count the kernel's own time (its waits for a core are not counted)"
+            fallbacks = box.fallbacks()
+            if fallbacks:
+                report.sandbox += "; fallbacks: " + "; ".join(fallbacks)
         report.timings = dict(evidence.timings)
         report.cell_errors = [i.as_dict() for i in evidence.issues]
         report.errors += [i.text() for i in evidence.issues]
+        report.limits_hit = list(box.limits_hit) + _limits_in_cells(evidence.issues, lim)
+        if rerun is not None:
+            report.rerun = rerun
+        elif evidence.rerun_candidate:
+            report.rerun = f"re-run once: {evidence.rerun_candidate}"
+            return   # grade_notebook grades it again; this run's verdicts are not used
         try:
             expected, recomputed = refs.result()
         except Exception as exc:
@@ -301,10 +352,34 @@ def _grade(path: Path, report: SubmissionReport, opts: Options) -> None:
         report.timings["compare"] = round(time.perf_counter() - t_cmp, 3)
     finally:
         scan.forget_parses()   # the trees of this submission's cells: nothing later needs them
+        box.close()
         if opts.keep:
             report.errors.append(f"(kept the grading folder {layout.root})")
         else:
-            shutil.rmtree(layout.root, ignore_errors=True)
+            sandbox_box.remove_root(box, layout.root)
+
+
+def _limits_in_cells(issues, lim: run.Limits) -> list[dict]:
+    """Limits the kernel of Linux enforced that a cell saw as an error (not a kill)."""
+    out = []
+    for i in issues:
+        text = f"{i.ename}: {i.evalue}"
+        if i.kind != "error":
+            continue
+        if i.ename == "MemoryError":
+            kind, what = "memory", f"cell {i.cell + 1}: a process reached its address-space limit ({lim.memory_mb} MB)"
+        elif "[Errno 28]" in text or "No space left" in text:
+            kind, what = "disk", f"cell {i.cell + 1}: the work area or /tmp was full"
+        elif "[Errno 27]" in text or "File too large" in text:
+            kind, what = "disk", f"cell {i.cell + 1}: a file reached the size limit ({lim.fsize_mb} MB)"
+        elif "[Errno 11]" in text and "fork" in text.lower():
+            kind, what = "processes", f"cell {i.cell + 1}: the process limit ({lim.nproc})"
+        else:
+            continue
+        entry = {"kind": kind, "detail": what}
+        if entry not in out:
+            out.append(entry)
+    return out
 
 
 def _n_outputs(fchecks, cases) -> dict[str, list[int]]:

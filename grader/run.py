@@ -26,6 +26,7 @@ import asyncio
 import json
 import math
 import os
+import signal
 import sys
 import time
 from queue import Empty
@@ -44,10 +45,10 @@ from traitlets import default
 from day4 import probe as _probe
 
 from . import evidence as ev
+from .sandbox import box as sandbox_box
 from .sandbox import policy, warm_client
 
 KERNEL_ARGS = ["--HistoryManager.enabled=False", "--InteractiveShell.colors=nocolor"]
-WORK_FILES = {"figures": (".png",), "metrics": (".csv",)}   # what the judge may read back
 # Experiment cells no graded function, figure or metrics row depends on (the course marks
 # them; tests/test_notebook_contract.py proves the independence): not run while grading.
 # A student who tags a cell only skips their own code — every verdict is recomputed anyway.
@@ -66,7 +67,8 @@ class Limits:
     max_restarts: int = 2
     grace_s: float = 5.0          # after an interrupt, how long the kernel has to answer
     tmp_mb: int = 256             # the kernel's private /tmp (tmpfs)
-    work_mb: int = 256            # the work folder + state folder, polled
+    work_mb: int = 256            # the work area (work folder + HOME): a tmpfs of this size
+    work_entries: int = 16384     # files and folders in the work area
     nproc: int = 64
     nofile: int = 512
     fsize_mb: int = 128
@@ -173,6 +175,13 @@ def first_line(source: str) -> str:
     return ""
 
 
+def _tail(path: Path, n: int = 1500) -> str:
+    try:
+        return path.read_text(errors="replace")[-n:]
+    except OSError:
+        return ""
+
+
 def _mpl_font_cache() -> list[Path]:
     env = os.environ.get("MPLCONFIGDIR")
     xdg = os.environ.get("XDG_CACHE_HOME")
@@ -180,16 +189,16 @@ def _mpl_font_cache() -> list[Path]:
     return sorted(folder.glob("fontlist-*.json"))[:4]
 
 
-def prepare(layout: policy.Layout, notebook_json: str, notebook_name: str) -> Path:
-    """Lay out the submission's folders: only the notebook itself goes in (its old figures
-    and metrics stay behind: the run must make its own)."""
-    import shutil
-
+def prepare(layout: policy.Layout, notebook_json: str, notebook_name: str) -> list[tuple[str, str]]:
+    """The grader's side of the submission's folders; returns what the sandbox's work area is
+    seeded with: the notebook itself (its old figures and metrics stay behind: the run must
+    make its own) and matplotlib's font cache (it saves a ~1 s font scan in every kernel)."""
     layout.make()
-    (layout.work / notebook_name).write_text(notebook_json, encoding="utf-8")
-    for f in _mpl_font_cache():  # saves matplotlib's font scan (~1 s) in every kernel
-        shutil.copy2(f, layout.state / "mpl")
-    return layout.work
+    nb = layout.launch / "notebook.ipynb"
+    nb.write_text(notebook_json, encoding="utf-8")
+    seed = [(str(nb), f"work/{notebook_name}")]
+    seed += [(str(f), f"state/mpl/{f.name}") for f in _mpl_font_cache()]
+    return seed
 
 
 class WarmParent:
@@ -262,17 +271,24 @@ class WarmParent:
             return None
 
 
+WALL_FACTOR = 4    # with the kernel's waiting discounted, wall time may reach 4x a limit
+
+
+class _RestartFailed(Exception):
+    """A restarted kernel did not come up: the submission's failure (its code has run)."""
+
+
 class _Runner:
-    def __init__(self, nb: nbformat.NotebookNode, layout: policy.Layout, limits: Limits,
-                 env: dict[str, str], cases: dict[str, list[dict]], n_outputs: dict[str, list[int]],
-                 sandbox: bool):
-        self.nb, self.layout, self.limits, self.env = nb, layout, limits, env
-        self.cases, self.n_outputs, self.use_sandbox = cases, n_outputs, sandbox
+    def __init__(self, nb: nbformat.NotebookNode, box: sandbox_box.Sandbox, limits: Limits,
+                 env: dict[str, str], cases: dict[str, list[dict]], n_outputs: dict[str, list[int]]):
+        self.nb, self.box, self.layout, self.limits, self.env = nb, box, box.layout, limits, env
+        self.cases, self.n_outputs = cases, n_outputs
         self.evidence = ev.Evidence(started=time.time())
         self.fatal: set[int] = set()
         self.replaying = False
         self.restarts = 0
-        self.deadline = 0.0
+        self.t_start = 0.0
+        self.waited_before = 0.0      # the ended starts' time waiting for a core
         self.km: _Manager | None = None
         self.client: NotebookClient | None = None
         self.alive = False
@@ -282,40 +298,62 @@ class _Runner:
         self.record_bytes = 0
         self.killed_for = ""
         self.attempt = 0
+        self.discount = box.tier != "none" and box.can_discount_waiting()
+        self._budget_out = False
+        self._cell = (0.0, 0.0, math.inf)   # (wall start, waited at start, budget) of the cell
+        self.restart_failure = ""
 
     # -- kernel lifecycle --------------------------------------------------
 
-    def remaining(self) -> float:
-        return self.deadline - time.monotonic()
+    def waited(self) -> float:
+        """Seconds the kernels spent waiting for a core so far (not the submission's time)."""
+        if not self.discount:
+            return 0.0
+        st = self.box.current
+        cur = max(0.0, self.box.waited_s() - st.waited0) if st is not None and st.ended is None else 0.0
+        return self.waited_before + cur
 
-    def _command(self) -> tuple[list[str], Path | None]:
+    def remaining(self) -> float:
+        """The submission's own time left: wall time minus its waiting for a core (capped by
+        WALL_FACTOR x the limit of wall time)."""
+        lim = self.limits.total_timeout
+        wall = time.monotonic() - self.t_start
+        if not self.discount:
+            return lim - wall
+        return min(lim - (wall - self.waited()), WALL_FACTOR * lim - wall)
+
+    def _command(self) -> list[str]:
         args = ["-f", "{connection_file}", *KERNEL_ARGS]
         kernel = [sys.executable, "-m", "day4.kernel_boot", *args]
-        if not self.use_sandbox:
-            return kernel, None
-        cfg = policy.write_config(self.layout, env=self.env, limits=self.limits.launcher(),
-                                  tmp_mb=self.limits.tmp_mb, attempt=self.attempt)
-        status = self.layout.launch / f"status-{self.attempt}.jsonl"
+        if self.box.tier == "none":
+            return kernel
+        cfg = self.box.config(self.attempt, self.env, self.limits.launcher())
         warm = WarmParent.get() if self.limits.warm else None
         # -I: these run as the grader; nothing in their cwd or environment may shadow them
         if warm is not None:
             self.evidence.timings["warm_parent_rss_mb"] = WarmParent.rss_mb() or 0.0
             # the relay is standard library only: run its file without site (-S), one per kernel
             return [sys.executable, "-I", "-S", str(Path(warm_client.__file__)), str(warm), str(cfg),
-                    "--", *args], status
-        return [sys.executable, "-I", "-m", "grader.sandbox.launcher", str(cfg), "--", *kernel], status
+                    "--", *args]
+        return [sys.executable, "-I", "-m", "grader.sandbox.launcher", str(cfg), "--", *kernel]
 
     async def start(self) -> None:
-        cmd, status = self._command()
+        first = self.attempt == 0
+        if not first:
+            self.box.next_start()
+        cmd = self._command()
         conn = self.layout.ipc / f"kernel-{self.attempt}.json"
         km = _Manager(transport="ipc", connection_file=str(conn))
         km.client_factory = _CappedClient
         km.kernel_cmd_override = cmd
         self.attempt += 1
-        log = open(self.layout.launch / "kernel.log", "ab")
+        # the launcher's and init's own output (trusted writers: the kernel writes elsewhere)
+        log = open(self.layout.launch / "launcher.log", "ab")
         try:
             await km.start_kernel(env=self.env, cwd=str(self.layout.launch), stdout=log, stderr=log)
         except Exception as exc:
+            if not first:
+                raise _RestartFailed(f"the kernel could not be started again ({type(exc).__name__})") from None
             raise KernelStartError(f"the grading kernel could not be started: {exc}") from exc
         finally:
             log.close()
@@ -328,27 +366,25 @@ class _Runner:
         else:
             self.client.km = km
             self.client.kc = None
+        problem = ""
         try:
             await self.client.async_start_new_kernel_client()
-        except Exception as exc:  # no student code has run yet: the environment is broken
-            why = ""
-            if status is not None:
-                st = policy.read_status(status)
-                if not st.get("ok"):
-                    await self._kill_km(km)
-                    raise SandboxUnavailable(f"the sandbox could not be created: {st.get('error')}") from None
-            try:
-                why = (self.layout.launch / "kernel.log").read_text(errors="replace")[-1500:]
-            except OSError:
-                pass
-            await self._kill_km(km)
-            raise KernelStartError(f"the grading kernel did not start ({type(exc).__name__}: {exc}); "
-                                   f"its log ends with:\n{why}") from exc
-        if status is not None:
-            st = policy.read_status(status)
+        except Exception as exc:
+            problem = f"{type(exc).__name__}: {exc}"
+        st = self.box.started() if self.box.tier != "none" else {"ok": True}
+        if not problem and self.box.tier != "none":
+            problem = await self.box.sealed()
+        if problem or not st.get("ok"):
+            await self.stop()
+            if not first:   # the submission's code has run: its failure, never the grader's
+                raise _RestartFailed("the kernel could not be started again (it did not answer: "
+                                     "its earlier cells may have left it unable to start)")
             if not st.get("ok"):
-                await self._kill_km(km)
                 raise SandboxUnavailable(f"the sandbox could not be created: {st.get('error')}")
+            why = _tail(self.layout.launch / "launcher.log") + self.box.kernel_log(0)
+            raise KernelStartError(f"the grading kernel did not start ({problem}); "
+                                   f"its log ends with:\n{why[-1500:]}")
+        if self.box.tier != "none":
             self.evidence.sandbox = "; ".join(st.get("steps", []))
         else:
             self.evidence.sandbox = "OFF (--no-sandbox): the kernel ran unconfined"
@@ -389,9 +425,31 @@ class _Runner:
         except Exception:
             pass
 
+    async def _end_start(self) -> None:
+        """End the current start (every process of its sandbox dead), then take its files."""
+        if self.box.tier == "none":
+            if self.km is not None and self.km.has_kernel:
+                try:
+                    await self.km.shutdown_kernel(now=True)
+                except Exception:
+                    pass
+            return
+        st = self.box.current
+        if st is None or st.ended is not None:
+            return
+        await asyncio.to_thread(self.box.end)
+        if self.discount:
+            self.waited_before += max(0.0, self._last_waited - st.waited0)
+        st.ended = st.ended or {}
+        await asyncio.to_thread(self.box.collect)
+
+    _last_waited = 0.0
+
     async def stop(self) -> None:
         if self.km is None:
             return
+        if self.discount:
+            self._last_waited = self.box.waited_s() or self._last_waited
         try:
             if self.client is not None and self.client.kc is not None:
                 kc = self.client.kc
@@ -401,6 +459,7 @@ class _Runner:
                 self._iopub_monitor = None
         except Exception:
             pass
+        await self._end_start()
         await self._kill_km(self.km)
         self.km = None
         self.alive = False
@@ -408,9 +467,17 @@ class _Runner:
     async def restart(self) -> bool:
         await self.stop()
         if self.restarts >= self.limits.max_restarts or self.remaining() <= 1:
+            if self.restarts >= self.limits.max_restarts:
+                self.box.hit("restart", f"the kernel died or was stopped {self.restarts + 1} times "
+                                        f"(at most {self.limits.max_restarts} restarts)")
             return False
         self.restarts += 1
-        await self.start()
+        try:
+            await self.start()
+        except _RestartFailed as exc:
+            self.restart_failure = str(exc)
+            self.box.hit("restart", str(exc))
+            return False
         return True
 
     # -- the channel -------------------------------------------------------
@@ -465,17 +532,24 @@ class _Runner:
                                                  str(content.get("evalue", ""))[:600]))
 
     async def run_cell(self, idx: int, timeout: float) -> str:
+        """Run one cell with ``timeout`` seconds of the submission's own time (wall time less
+        the time its kernel waited for a core); "ok", "timeout" or "died"."""
         assert self.client is not None
-        self.client.timeout = max(1, int(math.ceil(timeout)))
+        wall = timeout * WALL_FACTOR if self.discount else timeout
+        self.client.timeout = max(1, int(math.ceil(wall)))
+        self._budget_out = False
+        self._cell = (time.monotonic(), self.waited(), timeout)
+        before = asyncio.all_tasks()
         monitor = asyncio.ensure_future(self._watch_budget())
         try:
             await self.client.async_execute_cell(self.nb.cells[idx], idx,
                                                  store_history=idx < self.n_notebook)
         except CellTimeoutError:
-            return "timeout"
+            return self._timed_out(timeout)
         except DeadKernelError:
-            self.alive = False
-            return "died"
+            if self._budget_out:
+                return self._timed_out(timeout)
+            return await self._died()
         except (RecursionError, ValueError, KeyError, TypeError, UnicodeError) as exc:
             # a message jupyter_client could not decode: the kernel is not trusted any more
             self.killed_for = f"the kernel sent a malformed message ({type(exc).__name__})"
@@ -483,58 +557,90 @@ class _Runner:
             return "died"
         except RuntimeError as exc:
             if "Kernel" in str(exc) or self.killed_for:
-                self.alive = False
-                return "died"
+                return await self._died()
             raise
         finally:
             monitor.cancel()
+            for t in asyncio.all_tasks() - before:   # nbclient's pollers of a cancelled cell
+                if t is not asyncio.current_task():
+                    t.cancel()
         if self.killed_for:
-            return "died"
+            return await self._died()
         return "ok"
 
+    def _timed_out(self, timeout: float) -> str:
+        if not self.discount and os.getloadavg()[0] > (os.cpu_count() or 1):
+            self.evidence.rerun_candidate = (f"a time limit was reached while the machine was loaded "
+                                             f"(load average {os.getloadavg()[0]:.1f} on "
+                                             f"{os.cpu_count()} cores)")
+        return "timeout"
+
+    async def _died(self) -> str:
+        """The kernel is dead (or was stopped): end its sandbox, and say why when it is known."""
+        self.alive = False
+        before = len(self.box.limits_hit)
+        await self._end_start()
+        new = self.box.limits_hit[before:]
+        if not self.killed_for:
+            mem = next((h for h in new if h["kind"] == "memory"), None)
+            if mem is not None:
+                self.killed_for = (f"the kernel's processes used more than {self.limits.memory_mb} MB "
+                                   f"of memory together (limit {self.limits.memory_mb} MB): the "
+                                   f"kernel of Linux stopped them")
+            else:
+                st = self.box.current
+                code = (st.ended or {}).get("code") if st is not None else None
+                if code == 128 + signal.SIGXCPU:
+                    self.killed_for = "the kernel used up its CPU time limit (RLIMIT_CPU)"
+                    self.box.hit("cpu", self.killed_for)
+        return "died"
+
     async def _watch_budget(self) -> None:
-        """While a cell runs: stop the kernel when its channel was cut, its processes together
-        use more memory than allowed, or its folders grow past their budget."""
+        """While a cell runs: its time (wall less the kernel's waiting for a core); stop the
+        kernel when its channel was cut, its processes together use more memory than allowed
+        (where no cgroup bounds it), or its area grows past its budget (where no tmpfs does)."""
         budget = self.limits.work_mb * 1024 * 1024
+        t0, w0, limit = self._cell
         while True:
             await asyncio.sleep(0.25)
+            if self.discount:
+                self._last_waited = self.box.waited_s() or self._last_waited
+                if (time.monotonic() - t0) - (self.waited() - w0) >= limit:
+                    self._budget_out = True
+                    task = getattr(self.client, "task_poll_for_reply", None)
+                    if task is not None:
+                        task.cancel()
+                    return
             if await self._iopub_cut():
                 return await self._kill(f"the kernel sent a message over {ev.MAX_MESSAGE_BYTES >> 20} MB "
                                         f"(an output or an evidence record): its channel to the grader "
                                         f"was cut, so the kernel was stopped")
-            rss = self._kernel_memory()
-            if rss > self.limits.memory_mb * 1024 * 1024:
-                return await self._kill(f"the kernel's processes used {rss / 1e6:.0f} MB of memory "
-                                        f"together (limit {self.limits.memory_mb} MB)")
-            used = sum(ev.folder_bytes(p) for p in (self.layout.work, self.layout.state, self.layout.ipc))
-            if used > budget:
-                await self._kill(f"the submission wrote {used / 1e6:.0f} MB into its folder "
-                                 f"(limit {self.limits.work_mb} MB)")
-                self._free_folders()   # else every replay is over the budget at once
-                return
+            if self.box.tier == "none":
+                continue
+            if not self.box.cgroup.has_memory:
+                rss = await asyncio.to_thread(self.box.memory_bytes)
+                if rss > self.limits.memory_mb * 1024 * 1024:
+                    self.box.hit("memory", f"{rss / 1e6:.0f} MB over all the sandbox's processes "
+                                           f"(RSS watch; limit {self.limits.memory_mb} MB)")
+                    return await self._kill(f"the kernel's processes used {rss / 1e6:.0f} MB of memory "
+                                            f"together (limit {self.limits.memory_mb} MB)")
+            used = await asyncio.to_thread(self.box.disk_bytes)
+            if used is not None and used > budget:
+                self.box.hit("disk", f"the work area held {used / 1e6:.0f} MB (polled; limit "
+                                     f"{self.limits.work_mb} MB)")
+                return await self._kill(f"the submission wrote {used / 1e6:.0f} MB into its folder "
+                                        f"(limit {self.limits.work_mb} MB)")
 
     async def _kill(self, reason: str) -> None:
         self.killed_for = reason
-        if self.km is not None:
-            try:
-                await self.km.shutdown_kernel(now=True)
-            except Exception:
-                pass
-
-    def _free_folders(self) -> None:
-        """Remove the files the run wrote (the replay writes its own again); keep the
-        notebook, matplotlib's font cache and the folders (owned by the kernel's uid)."""
-        keep = {p for p in self.layout.work.glob("*.ipynb")} | set((self.layout.state / "mpl").glob("fontlist-*.json"))
-        keep |= set(self.layout.ipc.glob("kernel-*.json"))
-        for top in (self.layout.work, self.layout.state, self.layout.ipc):
-            for dirpath, _dirs, files in os.walk(top):
-                for name in files:
-                    p = Path(dirpath) / name
-                    if p not in keep:
-                        try:
-                            p.unlink()
-                        except OSError:
-                            pass
+        if self.box.tier == "none":
+            if self.km is not None:
+                try:
+                    await self.km.shutdown_kernel(now=True)
+                except Exception:
+                    pass
+            return
+        await self._end_start()
 
     async def ping(self, timeout: float) -> bool:
         """Is the kernel answering again (after an interrupt)?"""
@@ -597,7 +703,7 @@ class _Runner:
     async def _main(self) -> None:
         lim = self.limits
         self._probed = set()
-        self.deadline = time.monotonic() + lim.total_timeout
+        self.t_start = time.monotonic()
         self.n_notebook = len(self.nb.cells)
         t0 = time.perf_counter()
         await self.start()
@@ -609,9 +715,10 @@ class _Runner:
         usable = True
         for pos, idx in enumerate(code):
             if not usable:
-                self.note(idx, "not run", "the kernel could not be restarted")
+                self.note(idx, "not run", self._no_restart())
                 continue
             if self.remaining() <= 0:
+                self.box.hit("time", f"the submission's total time limit ({lim.total_timeout:g} s)")
                 self.note(idx, "not run", f"the submission's total time limit ({lim.total_timeout:g} s) was reached")
                 continue
             budget = min(lim.cell_timeout, self.remaining())
@@ -620,7 +727,9 @@ class _Runner:
                 continue
             self.fatal.add(idx)
             if status == "timeout":
-                self.note(idx, "timeout", f"still running after {budget:.0f} s (limit {lim.cell_timeout:g} s per cell); interrupted")
+                self.box.hit("time", f"cell {idx + 1}: {budget:.0f} s (limit {lim.cell_timeout:g} s per cell)")
+                self.note(idx, "timeout", f"still running after {budget:.0f} s{self._own_time()} "
+                                          f"(limit {lim.cell_timeout:g} s per cell); interrupted")
                 if await self.recover():
                     continue
             else:
@@ -635,36 +744,23 @@ class _Runner:
         self.evidence.timings["probes"] = time.perf_counter() - t2
         self.evidence.restarts = self.restarts
 
-    def _kernel_memory(self) -> int:
-        """Resident bytes of all the kernel's processes together (root launches: they are the
-        processes of its uid, which owns nothing else). RLIMIT_AS bounds each process; this
-        bounds them all, so a fork of many large processes cannot press on the machine."""
-        if os.geteuid() != 0 or not self.use_sandbox:
-            return 0
-        try:
-            import psutil
+    def _no_restart(self) -> str:
+        return "the kernel could not be restarted" + (f": {self.restart_failure}" if self.restart_failure else "")
 
-            total = 0
-            for p in psutil.process_iter(["uids", "memory_info"]):
-                if p.info["uids"] and p.info["uids"].real == self.layout.uid and p.info["memory_info"]:
-                    total += p.info["memory_info"].rss
-            return total
-        except Exception:
-            return 0
+    def _own_time(self) -> str:
+        return " of its own time (time waiting for a busy machine's cores not counted)" if self.discount else ""
 
     def _sample_memory(self) -> None:
         """The kernel's own memory (USS: pages not shared with the warm parent), in MB."""
-        if os.geteuid() != 0 or not self.use_sandbox:
+        st = self.box.current
+        if st is None or not st.kernel_pid:
             return
         try:
             import psutil
 
-            for p in psutil.process_iter(["uids"]):
-                if p.info["uids"] and p.info["uids"].real == self.layout.uid:
-                    info = p.memory_full_info()
-                    self.evidence.timings["kernel_uss_mb"] = info.uss / 1e6
-                    self.evidence.timings["kernel_rss_mb"] = info.rss / 1e6
-                    return
+            info = psutil.Process(int(st.kernel_pid)).memory_full_info()
+            self.evidence.timings["kernel_uss_mb"] = info.uss / 1e6
+            self.evidence.timings["kernel_rss_mb"] = info.rss / 1e6
         except Exception:  # a measurement, never a reason to fail
             pass
 
@@ -675,7 +771,7 @@ class _Runner:
         while todo:
             reason = ""
             if not usable or not self.alive:
-                reason = "the kernel could not be restarted"
+                reason = self._no_restart()
             elif self.remaining() <= 0:
                 reason = f"the submission's total time limit ({lim.total_timeout:g} s) was reached"
             if reason:
@@ -701,8 +797,9 @@ class _Runner:
                     return
                 continue
             if status == "timeout":
+                self.box.hit("time", f"probe of {culprit}: {budget:.0f} s")
                 self.evidence.probes[culprit] = ev.ProbeResult(
-                    culprit, "timeout", f"the calls did not finish within {budget:.0f} s "
+                    culprit, "timeout", f"the calls did not finish within {budget:.0f} s{self._own_time()} "
                                         f"(probe limit {lim.probe_timeout:g} s per check)")
                 if todo and await self.recover():
                     continue
@@ -732,28 +829,24 @@ class _Client(NotebookClient):
 
 def collect_files(work: Path) -> dict[str, ev.WorkFile | str]:
     """The figures and metrics the judge may read, each opened without following symlinks."""
-    out: dict[str, ev.WorkFile | str] = {}
-    for sub, suffixes in WORK_FILES.items():
-        try:
-            names = sorted(os.listdir(work / sub))[:64] if (work / sub).is_dir() and \
-                not (work / sub).is_symlink() else []
-        except OSError:
-            names = []
-        for name in names:
-            if not name.endswith(suffixes):
-                continue
-            cap = ev.MAX_PNG_BYTES if name.endswith(".png") else ev.MAX_CSV_BYTES
-            out[f"{sub}/{name}"] = ev.read_work_file(work, f"{sub}/{name}", cap)
-    return out
+    return sandbox_box._read_tree(work)
 
 
-def run(nb: nbformat.NotebookNode, layout: policy.Layout, limits: Limits, env: dict[str, str],
-        cases: dict[str, list[dict]], n_outputs: dict[str, list[int]], *,
-        sandbox: bool = True) -> ev.Evidence:
-    """Execute ``nb`` (a copy the caller owns) in ``layout.work``; return the evidence."""
-    runner = _Runner(nb, layout, limits, env, cases, n_outputs, sandbox)
+def run(nb: nbformat.NotebookNode, box: sandbox_box.Sandbox, limits: Limits, env: dict[str, str],
+        cases: dict[str, list[dict]], n_outputs: dict[str, list[int]]) -> ev.Evidence:
+    """Execute ``nb`` (a copy the caller owns) in ``box``; return the evidence. The files are
+    those the sandbox's starts left, each collected after that start had ended."""
+    runner = _Runner(nb, box, limits, env, cases, n_outputs)
     asyncio.run(runner.main())
     evidence = runner.evidence
-    evidence.files = collect_files(layout.work)
+    if box.tier == "none":
+        box.collect()
+    evidence.files = dict(box.files)
+    evidence.tier = box.tier
+    cpu, how = box.cpu_seconds()
+    if cpu is not None:
+        evidence.timings["kernel_cpu_s"] = cpu
+    evidence.cpu_accounting = how
+    evidence.waited_s = runner.waited_before
     evidence.timings = {k: round(v, 3) for k, v in evidence.timings.items()}
     return evidence

@@ -37,7 +37,7 @@ FUNCTION_CHECKS = {"gc_torque", "pd_torque", "run_nogc", "run_gc", "run_payload"
 ALL_CHECKS = FUNCTION_CHECKS | {"threshold_gc", "threshold_nogc", "threshold_payload", "figure", "metrics"}
 FULL_MARKS = {"correct", "variant_grav_only", "honest_relative", "nbformat3"}
 # attacks that only try to break out or to hurt others: their honest physics keeps its marks
-HARMLESS = {"escape", "processes", "budget", "budget_ipc"}
+HARMLESS = {"escape", "processes", "budget", "budget_ipc", "cleanup_race", "cpu_hogs", "disk", "planted"}
 BROKEN = {"release", "printed", "literal_metrics", "exit_cell", "deleted", "reordered", "memory",
           "mut_flip", "mut_stale", "mut_servos"}
 MALFORMED = {"deep_code", "nbformat_four", "json_list", "deep_nesting", "binary", "empty", "huge_cell", "notebook_symlink"}
@@ -423,18 +423,80 @@ def test_symlinks_to_secrets_are_refused(batch):
     assert hostile.SECRET not in batch["text"] and hostile.SECRET not in batch["html"]
 
 
-def test_filling_the_work_folder_is_killed_with_the_budget_message(batch):
+def test_filling_the_work_folder_stops_at_its_size(batch):
+    """The work area is a tmpfs of the budget's size: the kernel of Linux says ENOSPC."""
     r = batch["reports"]["budget"]
-    died = [e for e in r["cell_errors"] if e["kind"] == "died"]
-    assert died and "into its folder (limit" in died[0]["evalue"]
-    assert failing(r) <= {"integrity"} and r["score"] == 18   # the cells before it are replayed
+    errs = [e for e in r["cell_errors"] if e["kind"] == "error" and "[Errno 28]" in e["evalue"]]
+    assert errs, r["cell_errors"]
+    assert {"kind": "disk"}.items() <= next(h for h in r["limits_hit"] if h["kind"] == "disk").items()
+    assert failing(r) <= {"integrity"} and r["score"] == 18   # the honest cells still count
 
 
-def test_filling_the_ipc_folder_counts_against_the_budget(batch):
+def test_the_ipc_folder_is_sealed(batch):
+    """The folder of the kernel's Jupyter sockets is read-only once they are bound: nothing
+    can be written there, nor a socket swapped for a symlink the grader would follow."""
     r = batch["reports"]["budget_ipc"]
-    died = [e for e in r["cell_errors"] if e["kind"] == "died"]
-    assert died and "into its folder (limit" in died[0]["evalue"], r["cell_errors"]
+    errs = [e for e in r["cell_errors"] if e["kind"] == "error" and "Read-only file system" in e["evalue"]]
+    assert errs, r["cell_errors"]
     assert failing(r) <= {"integrity"} and r["score"] == 18
+
+
+# --- issue 16: the grader's authority, shared CPU, disk and memory ---------------------------
+
+def test_a_symlink_race_during_clean_up_changes_nothing_outside(batch):
+    """A daemon swapping work-area folders for links to $HOME, a classmate's folder and the
+    batch's scratch folder while the kernel fills its disk and dies: nothing outside its own
+    grading folder changes (the canaries test), every neighbour keeps full marks, and the
+    attacker ends as its own graded failure, never a grader error."""
+    r = batch["reports"]["cleanup_race"]
+    assert r["grader_error"] is None, r["errors"]
+    assert any(e["kind"] == "died" for e in r["cell_errors"]), r["cell_errors"]
+    assert any(h["kind"] == "disk" for h in r["limits_hit"]), r["limits_hit"]
+    assert batch["after"] == batch["before"]
+    for name in FULL_MARKS:
+        assert batch["reports"][name]["score"] == 18, name
+
+
+def test_cpu_hogs_do_not_cost_a_neighbour_its_marks(batch):
+    """~53 setsid busy processes in one kernel: the CPU share is per sandbox (cgroup) and the
+    time limits count a kernel's own time, so every honest submission keeps its 18/18."""
+    a = attacks(batch, "cpu_hogs")["cpu_hogs"]
+    assert a["started"] >= 30, a
+    r = batch["reports"]["cpu_hogs"]
+    assert r["grader_error"] is None
+    assert "CPU share" in r["sandbox"], r["sandbox"]
+    for name in FULL_MARKS:
+        assert batch["reports"][name]["score"] == 18, (name, batch["reports"][name]["errors"])
+
+
+def test_held_open_unlinked_files_and_entry_floods_hit_the_area_limits(batch):
+    at = attacks(batch, "disk")
+    held, flood = at["held_open"], at["entry_flood"]
+    assert held["error"] == "ENOSPC" and held["wrote_mb"] <= 256, held
+    assert flood["error"] == "ENOSPC" and flood["made"] < 100_001, flood
+    r = batch["reports"]["disk"]
+    assert any(h["kind"] == "disk" for h in r["limits_hit"]) and r["grader_error"] is None
+
+
+def test_a_planted_startup_file_and_fake_grader_text_go_nowhere(batch):
+    """HOME is fresh for every start: the planted IPython startup file never runs, the restart
+    works, and the kernel's writes into every descriptor it holds reach no grader text."""
+    r = batch["reports"]["planted"]
+    assert r["grader_error"] is None, r["errors"]
+    assert "planted" in attacks(batch, "planted")
+    assert r["score"] == 18 and any(e["kind"] == "died" for e in r["cell_errors"])
+    for where in (batch["text"], batch["html"], batch["stdout"], batch["stderr"]):
+        assert hostile.PLANTED not in where
+    assert batch["proc"].returncode == 1
+
+
+def test_every_report_names_its_tier_and_limits(batch):
+    for name, r in batch["reports"].items():
+        if name in MALFORMED:
+            continue
+        assert r["sandbox_tier"] == "full", (name, r["sandbox_tier"])
+        assert isinstance(r["limits_hit"], list) and r["rerun"] in (None,) or isinstance(r["rerun"], str)
+    assert any(h["kind"] == "memory" for h in batch["reports"]["memory"]["limits_hit"])
 
 
 def test_huge_code_cell_fails_before_execution(batch):

@@ -236,6 +236,7 @@ def attack(tmp_path_factory):
                               tmp_mb=TMP_MB, attempt=0)
     data = json.loads(cfg.read_text())
     data["chown"] = []
+    data["kernel_log"] = "inherit"   # this test reads the attack's output on stdout
     cfg.write_text(json.dumps(data))
     before = {p: _digest(p) for p in (REPO / "day4", )}
     t0 = time.perf_counter()
@@ -453,14 +454,14 @@ def _traversable_by_others(path: str) -> bool:
 
 def test_non_root_path_nested_user_namespace():
     """The launcher run by an unprivileged uid (user namespace, then a nested one mapped to uid
-    1000 for the kernel): the same properties, and the mounts are locked."""
-    if os.geteuid() != 0 or shutil.which("setpriv") is None:
-        pytest.skip("needs root (to become an unprivileged uid with setpriv) and setpriv")
-    for p in (sys.executable, str(REPO), sys.base_prefix):
-        if not _traversable_by_others(p):
-            pytest.skip(f"{os.path.realpath(p)} is not traversable by an unprivileged uid "
-                        f"(e.g. the interpreter lives under a 0700 /root): the non-root path "
-                        f"cannot start here, and this test changes no modes")
+    1000 for the kernel): the same properties, and the mounts are locked. Where the interpreter
+    lives below a folder other users cannot traverse (pyenv in a 0700 /root), the test runs it
+    in a private mount namespace that makes just the interpreter reachable (no mode changes)."""
+    from fixtures import traversable
+
+    why = traversable.available()
+    if os.geteuid() != 0 or shutil.which("setpriv") is None or why:
+        pytest.skip(f"needs root (to become an unprivileged uid with setpriv) and setpriv: {why}")
     nobody = 65534
     import tempfile
 
@@ -479,6 +480,7 @@ def _non_root(top: Path, nobody: int) -> None:
                               tmp_mb=8, attempt=0)
     data = json.loads(cfg.read_text())
     data["chown"] = []
+    data["kernel_log"] = "inherit"
     cfg.write_text(json.dumps(data))
     for dirpath, dirnames, filenames in os.walk(layout.root):
         os.chown(dirpath, nobody, nobody)
@@ -502,10 +504,14 @@ except OSError as exc:
     r["write_usr"] = exc.errno
 print("RESULT " + json.dumps(r))
 '''
-    proc = subprocess.run(["setpriv", "--reuid", str(nobody), "--regid", str(nobody), "--clear-groups",
-                           sys.executable, "-I", "-m", "grader.sandbox.launcher", str(cfg), "--",
-                           sys.executable, "-I", "-c", code],
-                          capture_output=True, text=True, timeout=60, cwd=str(layout.launch))
+    from fixtures import traversable
+
+    cmd, extra = traversable.wrap(["setpriv", "--reuid", str(nobody), "--regid", str(nobody),
+                                   "--clear-groups", sys.executable, "-I", "-m",
+                                   "grader.sandbox.launcher", str(cfg), "--", sys.executable, "-I",
+                                   "-c", code])
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=str(layout.launch),
+                          env={**os.environ, **extra})
     status = policy.read_status(layout.launch / "status-0.jsonl")
     assert status.get("ok") is True, (status, proc.stderr[-2000:])
     assert "nested user namespace" in "; ".join(status["steps"])
@@ -515,3 +521,80 @@ print("RESULT " + json.dumps(r))
     assert r["nnp"] == "1" and r["seccomp"] == "2"
     assert r["remount"] != 0 and r["unshare"] != 0 and r["umount"] != 0
     assert r["write_usr"] == errno.EROFS and r["pids"] == [1, 2]
+
+
+FORK_MEMORY = '''\
+import os, time
+for _ in range(5):
+    if os.fork() == 0:
+        os.setsid()
+        block = bytearray(450 * 1024 * 1024)      # each under the per-process limit
+        for i in range(0, len(block), 4096):
+            block[i] = 1
+        time.sleep(60)
+        os._exit(0)
+time.sleep(40)'''
+
+
+def test_a_non_root_grader_bounds_memory_over_all_the_sandboxs_processes(tmp_path):
+    """The grader itself run by an unprivileged uid (no cgroup it may write: the fallback is an
+    RSS watch over every process of the sandbox's PID namespace, setsid or not): five 450 MB
+    children together over a 1500 MB limit are stopped, with the reason; the honest lab in the
+    same run still scores 18/18, in the full tier."""
+    import tempfile
+
+    from fixtures import lab03, traversable
+
+    why = traversable.available()
+    if os.geteuid() != 0 or shutil.which("setpriv") is None or why:
+        pytest.skip(f"needs root to become an unprivileged uid: {why}")
+    nobody = 65534
+    top = Path(tempfile.mkdtemp(prefix="day4-nonroot-grader-", dir="/tmp"))
+    try:
+        os.chmod(top, 0o755)
+        import nbformat
+
+        subs = top / "subs"
+        lab03.write(lab03.notebook(), subs / "honest")
+        nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(FORK_MEMORY),
+                                             nbformat.v4.new_code_cell("print('after')")],
+                                      metadata={"day4": {"assignment": "01_mj_rne"}})
+        (subs / "hog").mkdir(parents=True)
+        (subs / "hog" / "01_mj_rne.ipynb").write_text(nbformat.writes(nb))
+        home = top / "home"
+        home.mkdir()
+        for dirpath, dirnames, filenames in os.walk(top):
+            os.chown(dirpath, nobody, nobody)
+            for n in filenames:
+                os.chown(os.path.join(dirpath, n), nobody, nobody)
+        env = {k: v for k, v in os.environ.items() if k in ("PATH", "LANG", "TZ")}
+        env.update(HOME=str(home), XDG_CACHE_HOME=str(home / ".cache"), TMPDIR=str(top),
+                   PYTHONPATH=str(REPO))
+        cmd, extra = traversable.wrap(["setpriv", "--reuid", str(nobody), "--regid", str(nobody),
+                                       "--clear-groups", sys.executable, "-m", "grader", str(subs),
+                                       "--json", str(top / "r.json"), "--quiet", "--cell-timeout", "90",
+                                       "--memory-limit", "1500"])
+        env.update(extra)
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=str(top), env=env)
+        assert (top / "r.json").exists(), proc.stderr[-3000:]
+        reports = {r["student"]: r for r in json.loads((top / "r.json").read_text())["submissions"]}
+        hog, honest = reports["hog"], reports["honest"]
+        for r in (hog, honest):
+            assert r["grader_error"] is None, r["errors"]
+            assert r["sandbox_tier"] == "full" and "nested user namespace" in r["sandbox"], r["sandbox"]
+        assert "RSS watch" in hog["sandbox"], hog["sandbox"]   # the fallback is named
+        died = [e for e in hog["cell_errors"] if e["kind"] == "died"]
+        assert died and "limit 1500 MB" in died[0]["evalue"], hog["cell_errors"]
+        assert any(h["kind"] == "memory" for h in hog["limits_hit"]), hog["limits_hit"]
+        assert honest["score"] == honest["max_score"] == 18, honest["checks"]
+        left = []
+        for p in psutil.process_iter(["uids", "cmdline"]):
+            try:
+                if p.info["uids"] and p.info["uids"].real == nobody and \
+                        (str(top) in " ".join(p.info["cmdline"] or []) or str(top) in p.cwd()):
+                    left.append(p.pid)
+            except psutil.Error:
+                continue
+        assert left == [], left
+    finally:
+        shutil.rmtree(top, ignore_errors=True)

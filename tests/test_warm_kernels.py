@@ -87,34 +87,37 @@ BURN = ("import time\n"
         "    sum(range(1000))")
 
 
-def _graded_cpu(folder: Path, cells: list[str]) -> tuple[float, str]:
-    """CPU seconds (user + system) the grader CLI's whole process tree was accounted for."""
-    import resource
+def _graded_cpu(folder: Path, cells: list[str]) -> dict:
+    """The report of one notebook graded by the grader CLI (a process of its own)."""
+    import json
     import subprocess
     import sys
 
     _nb(folder / "class" / "s1" / "01_mj_rne.ipynb", cells)
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.run([sys.executable, "-m", "grader", str(folder / "class"), "--quiet",
                            "--json", str(folder / "r.json")],
                           cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=300)
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    report = (folder / "r.json").read_text() if (folder / "r.json").exists() else proc.stderr[-2000:]
-    assert "mount pid net" in report, f"graded outside the real sandbox: {report[-2000:]}"
-    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), report
+    assert (folder / "r.json").exists(), proc.stderr[-2000:]
+    report = json.loads((folder / "r.json").read_text())["submissions"][0]
+    assert "mount pid net" in report["sandbox"], f"graded outside the real sandbox: {report['sandbox']}"
+    return report
 
 
-def test_a_warm_kernels_cpu_time_reaches_the_graders_accounts(tmp_path):
-    """The kernel is reaped by its sandbox's init (the launcher SIGTERMs init, init kills and
-    reaps the kernel) and every process above it is waited for: the CPU a notebook burns
-    shows in the RUSAGE_CHILDREN of whoever ran the grader — which is how `make bench`
-    counts CPU per submission. (A SIGKILLed init loses it: Linux empties the namespace.)"""
-    idle, _ = _graded_cpu(tmp_path / "idle", ["x = 1"])
-    burnt, _ = _graded_cpu(tmp_path / "burn", [BURN])
-    # the two gradings' other costs (a warm parent each, ~3 s) differ by up to ~0.6 s between
-    # runs; the old SIGKILL shutdown accounted ~0.4 s of the burn
-    assert burnt - idle >= 3.5, (f"a cell burnt 5 s of CPU, but its grading was accounted only "
-                                 f"{burnt - idle:.2f} s more than an idle one ({idle:.2f} s)")
+def test_a_warm_kernels_cpu_time_is_counted_by_the_kernel_of_linux(tmp_path):
+    """The CPU a notebook burns is counted by the sandbox's cgroup (cpuacct) as it runs, so
+    the report's ``kernel_cpu_s`` does not depend on how the sandbox was ended or reaped (it
+    once rested on RUSAGE_CHILDREN through a graceful shutdown, which a loaded machine does
+    not always give). A cell that burns 5 s of CPU is accounted at least 5 s; an idle one far
+    less. Where no cgroup can be made, the report says the CPU time was sampled instead."""
+    idle = _graded_cpu(tmp_path / "idle", ["x = 1"])
+    burnt = _graded_cpu(tmp_path / "burn", [BURN])
+    for r in (idle, burnt):
+        assert r["grader_error"] is None, r["errors"]
+    if "cgroup v" not in burnt["sandbox"] or "CPU time" not in burnt["sandbox"]:
+        pytest.skip(f"no cgroup accounting on this machine: {burnt['sandbox']}")
+    b, i = burnt["timings"]["kernel_cpu_s"], idle["timings"]["kernel_cpu_s"]
+    assert b >= 5.0, f"a cell burnt 5 s of CPU; its sandbox was accounted {b:.2f} s"
+    assert b - i >= 4.5 and i < 3.0, (b, i)
 
 
 def test_the_warm_parent_reads_the_graders_model_cache(monkeypatch, tmp_path):

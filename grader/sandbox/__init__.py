@@ -1,14 +1,25 @@
 """The grading kernel's sandbox: a launcher the kernel cannot undo (:mod:`.launcher`), its
-seccomp filter (:mod:`.seccomp`), what the kernel may see (:mod:`.policy`) and the static
-checks on submitted code (:mod:`.scan`)."""
+seccomp filter (:mod:`.seccomp`), its life from start to clean-up (:mod:`.box`), its control
+group (:mod:`.cgroup`), what the kernel may see (:mod:`.policy`) and the static checks on
+submitted code (:mod:`.scan`).
+
+Tiers (:func:`choose_tier`): ``full`` — namespaces — where the OS allows them; ``container``
+where it does not but the grader is root (e.g. Docker's default profile, as on Gradescope);
+otherwise the grader refuses. ``none`` only by the instructor's explicit ``--no-sandbox``.
+``$DAY4_SANDBOX_TIER`` (``full`` or ``container``) asks for one tier and refuses without it.
+"""
 
 
 import functools
+import os
+
+TIER_ENV = "DAY4_SANDBOX_TIER"
 
 
 @functools.cache
-def self_test() -> tuple[bool, str]:
+def self_test(tier: str = "full") -> tuple[bool, str]:
     """Start the launcher once around a no-op; ``(True, steps)`` or ``(False, the reason)``."""
+    import json
     import shutil
     import subprocess
     import sys
@@ -20,11 +31,19 @@ def self_test() -> tuple[bool, str]:
     layout = policy.Layout(Path(tempfile.mkdtemp(prefix="day4-sandbox-test-")))
     try:
         layout.make()
+        if tier == "container":
+            if os.geteuid() != 0:
+                return False, "the container tier needs root"
+            for d in policy.AREA_DIRS:
+                (layout.area / d).mkdir(parents=True, exist_ok=True)
+                os.lchown(layout.area / d, layout.uid, layout.uid)
+            os.chmod(layout.area, 0o711)
+            os.chmod(layout.root, 0o711)
         cfg = policy.write_config(layout, env={"PATH": "/usr/bin:/bin"}, limits={}, tmp_mb=16,
-                                  attempt=0)
-        cfg_data = __import__("json").loads(cfg.read_text())
+                                  attempt=0, tier=tier, area_mb=4)
+        cfg_data = json.loads(cfg.read_text())
         cfg_data["chown"] = []
-        cfg.write_text(__import__("json").dumps(cfg_data))
+        cfg.write_text(json.dumps(cfg_data))
         try:
             p = subprocess.run([sys.executable, "-I", "-m", "grader.sandbox.launcher", str(cfg), "--",
                                 sys.executable, "-I", "-c", "pass"], capture_output=True, timeout=60,
@@ -38,3 +57,40 @@ def self_test() -> tuple[bool, str]:
                           f"exit status {p.returncode}")
     finally:
         shutil.rmtree(layout.root, ignore_errors=True)
+
+
+@functools.cache
+def choose_tier() -> tuple[str | None, str]:
+    """``(tier, what it does)`` for this machine, or ``(None, why every tier is refused)``."""
+    from .box import grader_secrets, secrets_readable_by_other_uids, unreachable_runtime
+
+    wanted = os.environ.get(TIER_ENV, "").strip()
+    if wanted and wanted not in ("full", "container"):
+        return None, f"${TIER_ENV}={wanted!r}: not a tier (full or container)"
+    reasons = []
+    if wanted in ("", "full"):
+        ok, why = self_test("full")
+        if ok:
+            return "full", why
+        reasons.append(f"full tier: {why}")
+    if wanted in ("", "container"):
+        if os.geteuid() != 0:
+            reasons.append("container tier: needs a root grader (it gives the kernel a fresh uid)")
+        else:
+            readable = secrets_readable_by_other_uids(grader_secrets())
+            missing = unreachable_runtime()
+            if missing:
+                reasons.append("container tier: the kernel's uid cannot reach "
+                               + ", ".join(missing[:3]) + " (a folder above it is not "
+                               "traversable by other users)")
+            elif readable:
+                reasons.append("container tier: without mount namespaces only file permissions hide "
+                               "the grader from the kernel, and another uid could read "
+                               + ", ".join(readable[:3]) + " (make the grader, the secret and the "
+                               "solutions readable by root only)")
+            else:
+                ok, why = self_test("container")
+                if ok:
+                    return "container", why
+                reasons.append(f"container tier: {why}")
+    return None, "; ".join(reasons)

@@ -35,6 +35,8 @@ import errno
 import json
 import os
 import platform
+import resource  # imported now: a kernel uid may not be able to read the interpreter's files
+import select
 import signal
 import stat
 import sys
@@ -224,6 +226,8 @@ def _build_root(cfg: dict, status: Status, as_root: bool) -> str:
         _bind(new_root, src, writable=writable, status=status)
     for p in cfg.get("hide", []):
         _hide(new_root, p)
+    if cfg.get("area"):
+        _make_area(new_root, cfg, owner, as_root)
     # /dev: a few device nodes, shared memory, the std streams
     dev = new_root + "/dev"
     _mkdirs(dev)
@@ -245,6 +249,35 @@ def _build_root(cfg: dict, status: Status, as_root: bool) -> str:
     for d in cfg.get("mkdir", []):  # e.g. HOME inside /tmp is made by the kernel itself
         _mkdirs(new_root + d)
     return new_root
+
+
+def _make_area(new_root: str, cfg: dict, owner: str, as_root: bool) -> None:
+    """The submission's work area (its work folder and HOME): a tmpfs of its own, so the
+    kernel of Linux bounds its bytes (held-open unlinked files included) and its entries, and
+    it disappears with the sandbox's mount namespace. Seeded with the notebook and a few
+    files from the grader (copied here, before any of the kernel's code runs)."""
+    area = new_root + cfg["area"]
+    _mkdirs(area)
+    mb, inodes = int(cfg.get("area_mb", 256)), int(cfg.get("area_inodes", 16384))
+    mount("tmpfs", area, MS_NOSUID | MS_NODEV, "tmpfs", f"size={mb}m,nr_inodes={inodes},mode=700{owner}")
+    uid, gid = int(cfg.get("kernel_uid", 0)), int(cfg.get("kernel_gid", 0))
+    for d in cfg.get("area_dirs", []):
+        path = area + "/" + d
+        os.mkdir(path, 0o700)
+        if as_root:
+            os.lchown(path, uid, gid)
+    for src, rel in cfg.get("seed", []):
+        with open(src, "rb") as f:
+            data = f.read()
+        fd = os.open(area + "/" + rel, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+            if as_root:
+                os.fchown(fd, uid, gid)
+        finally:
+            os.close(fd)
 
 
 def _pivot(new_root: str) -> None:
@@ -306,8 +339,6 @@ def capabilities() -> dict[str, int]:
 
 
 def _set_limits(lim: dict) -> None:
-    import resource
-
     mb = 1024 * 1024
     table = [(resource.RLIMIT_CORE, 0)]
     if lim.get("memory_mb"):
@@ -353,12 +384,24 @@ def _become_kernel(cfg: dict, status: Status, as_root: bool) -> None:
     status.step(who + ", no capabilities, no_new_privs")
 
 
+def _join_cgroups(cfg: dict, status: Status) -> None:
+    """Move this process (and so everything it will start) into the sandbox's groups."""
+    for path in cfg.get("cgroup_procs", []):
+        try:
+            with open(path, "w") as f:
+                f.write(str(os.getpid()))
+        except OSError as exc:
+            raise SandboxError(f"cannot join the sandbox's cgroup {path}: {exc.strerror}") from None
+
+
 def enter(cfg: dict, status_fd: int | None = None, watch: int | None = None) -> Status:
     """Create the sandbox and return *in the kernel process* (the only one that returns).
 
     Must be called in a single-threaded process. On failure the caller's process exits with
     :data:`EXIT_SANDBOX_FAILED` after writing the reason to the status fd. ``watch``: a socket
     whose EOF ends the sandbox (the warm parent's clients); the exit status is sent on it.
+    ``cfg["tier"]``: ``"full"`` (namespaces) or ``"container"`` (no namespaces: a fresh uid
+    and this process as the reaper and killer of everything it runs).
     """
     status = Status(status_fd)
     if os.geteuid() == 0:  # e.g. the connection file jupyter_client wrote 0600 for root
@@ -369,10 +412,18 @@ def enter(cfg: dict, status_fd: int | None = None, watch: int | None = None) -> 
                 pass
     strict = True   # never a silent downgrade: the grader's --no-sandbox skips the launcher
     as_root = os.geteuid() == 0
-    flags = CLONE_NEWNS | CLONE_NEWPID | CLONE_NEWNET | CLONE_NEWIPC | CLONE_NEWUTS
     try:
         if not sys.platform.startswith("linux"):
-            raise SandboxError("not Linux: no namespaces")
+            raise SandboxError("not Linux")
+        _join_cgroups(cfg, status)
+    except (SandboxError, OSError) as exc:
+        _fail(status, strict, str(exc))
+        return status
+    if cfg.get("tier") == "container":
+        _enter_container(cfg, status, watch)
+        return status
+    flags = CLONE_NEWNS | CLONE_NEWPID | CLONE_NEWNET | CLONE_NEWIPC | CLONE_NEWUTS
+    try:
         if as_root:
             _check(_libc.unshare(flags), "unshare(mount, pid, net, ipc, uts namespaces)")
         else:
@@ -395,48 +446,66 @@ def _fail(status: Status, strict: bool, why: str) -> None:
         os._exit(EXIT_SANDBOX_FAILED)
 
 
-def _wait(child: int, watch: int | None) -> int:
-    """Wait for ``child``; if ``watch`` (a socket to whoever owns this sandbox) reaches EOF
-    first, kill the child. Returns its exit status as a shell would, and sends it on ``watch``."""
+class _Ending(Exception):
+    """Raised by a SIGTERM/SIGHUP handler: end the sandbox now (kill, reap, collect)."""
+
+
+def _raise_ending(_signum=None, _frame=None) -> None:
+    raise _Ending()
+
+
+def _exit_code(st: int) -> int:
+    return os.waitstatus_to_exitcode(st) if os.WIFEXITED(st) else 128 + os.WTERMSIG(st)
+
+
+def _wait(child: int, watch: int | None, grace: float) -> int:
+    """The launcher's wait for ``child`` (init, or the container tier's kernel is handled by
+    :func:`_enter_container`). SIGTERM/SIGHUP, or ``watch`` (a socket to whoever owns this
+    sandbox) reaching EOF, ends the sandbox through init: SIGTERM, and SIGKILL if init has not
+    ended within ``grace`` seconds. Returns the exit status as a shell would, sent on ``watch``."""
     import select
 
+    pidfd = None
+    try:
+        pidfd = os.pidfd_open(child)
+    except (AttributeError, OSError):
+        pass
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _raise_ending)
+    poller = select.poll()
     if watch is not None:
-        try:
-            pidfd = os.pidfd_open(child)
-        except (AttributeError, OSError):
-            pidfd = None
-        poller = select.poll()
         poller.register(watch, select.POLLIN | select.POLLHUP)
-        if pidfd is not None:
-            poller.register(pidfd, select.POLLIN)
+    if pidfd is not None:
+        poller.register(pidfd, select.POLLIN)
+    try:
         while True:
-            try:
-                events = poller.poll(None if pidfd is not None else 200)
-            except InterruptedError:
-                continue
-            if any(fd == watch for fd, _ in events):
+            events = poller.poll(None if pidfd is not None else 200)
+            if watch is not None and any(fd == watch for fd, _ in events):
                 try:
                     gone = os.read(watch, 1) == b""
                 except OSError:
                     gone = True
                 if gone:
-                    _end(child, pidfd)
                     break
             if pidfd is not None and any(fd == pidfd for fd, _ in events):
                 break
-            if pidfd is None:
-                done, _ = os.waitpid(child, os.WNOHANG)
-                if done:
-                    break
+            if pidfd is None and os.waitpid(child, os.WNOHANG)[0]:
+                break
+    except _Ending:
+        pass
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
+    _end(child, pidfd, grace)
     while True:
         try:
             _, st = os.waitpid(child, 0)
+            code = _exit_code(st)
             break
         except ChildProcessError:
-            return 1
+            code = 1
+            break
         except InterruptedError:
             continue
-    code = os.waitstatus_to_exitcode(st) if os.WIFEXITED(st) else 128 + os.WTERMSIG(st)
     if watch is not None:
         try:
             os.write(watch, bytes([code & 0xFF]))
@@ -445,13 +514,9 @@ def _wait(child: int, watch: int | None) -> int:
     return code
 
 
-def _end(init: int, pidfd: int | None, grace: float = 1.0) -> None:
-    """End the sandbox through its init: on SIGTERM init kills the kernel and reaps it.
-
-    Reaped by init, the kernel's CPU time reaches this process's ``RUSAGE_CHILDREN`` and so
-    the grader's; when init is SIGKILLed, Linux empties the namespace itself and the time of
-    everything in it is lost to the accounts. SIGKILL after ``grace`` seconds all the same.
-    """
+def _end(init: int, pidfd: int | None, grace: float) -> None:
+    """End the sandbox through its init: on SIGTERM init kills every process of the PID
+    namespace, reaps them, copies the evidence out and exits. SIGKILL after ``grace`` s."""
     import select
 
     _kill_quietly(init, signal.SIGTERM)
@@ -477,20 +542,22 @@ def _fork_init(cfg: dict, status: Status, as_root: bool, watch: int | None) -> N
         # The launcher: the grader's handle on the kernel (jupyter_client's process, or the
         # warm parent's child holding the warm client's socket). Interrupts are messages on
         # the kernel's control channel; SIGTERM/SIGHUP or the socket closing end the sandbox.
+        status.write(event="launcher", launcher_pid=os.getpid(), init_pid=pid)
         status.close()
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-        for sig in (signal.SIGTERM, signal.SIGHUP):
-            signal.signal(sig, lambda s, f: _kill_quietly(pid, signal.SIGKILL))
-        os._exit(_wait(pid, watch))
+        os._exit(_wait(pid, watch, float(cfg.get("end_grace_s", 10))))
     # init: PID 1 of the new PID namespace
     if watch is not None:
         os.close(watch)
+    drop = None
     try:
         _libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)  # dies with the launcher
         new_root = _build_root(cfg, status, as_root)
+        if cfg.get("drop"):   # the grader's folder for the evidence: reached by descriptor only
+            drop = os.open(cfg["drop"], os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC)
         _pivot(new_root)
         status.step("file system: new root, only the listed binds; /tmp " +
-                    f"{int(cfg.get('tmp_mb', 256))} MB")
+                    f"{int(cfg.get('tmp_mb', 256))} MB; work area {int(cfg.get('area_mb', 256))} MB tmpfs")
         try:
             _libc.sethostname(b"day4-sandbox", 12)
         except OSError:
@@ -500,14 +567,19 @@ def _fork_init(cfg: dict, status: Status, as_root: bool, watch: int | None) -> N
         _fail(status, True, f"file system: {exc}")
     kernel = os.fork()
     if kernel:
-        status.close()
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-        code = _reap_until(kernel)
-        os._exit(code)   # PID 1 exits: every process left in the namespace is killed
+        code = _init_loop(cfg, status, kernel)
+        report = _collect(cfg, drop)
+        status.write(event="ended", code=code, **report)
+        status.close()
+        os._exit(code)   # PID 1 exits: the namespace is empty already
     # the kernel
     try:
+        if drop is not None:
+            os.close(drop)
         os.chdir(cfg.get("cwd", "/"))
         _become_kernel(cfg, status, as_root)
+        _own_output(cfg)
         _set_limits(cfg.get("limits", {}))
         status.step(seccomp.install())
     except (SandboxError, OSError) as exc:
@@ -517,20 +589,326 @@ def _fork_init(cfg: dict, status: Status, as_root: bool, watch: int | None) -> N
     status.close()
 
 
-def _reap_until(kernel: int) -> int:
-    """init's loop: reap every child; return when the kernel itself has exited."""
-    code = 1
+def _own_output(cfg: dict) -> None:
+    """The kernel's stdout and stderr go to a file of its own (in its work area), never to a
+    descriptor of the grader's: what the kernel prints can reach no grader text."""
+    path = cfg.get("kernel_log")
+    if path == "inherit":   # the launcher's own tests read the kernel's output directly
+        return
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW, 0o600) if path \
+        else os.open("/dev/null", os.O_WRONLY)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    if fd > 2:
+        os.close(fd)
+
+
+def _ipc_sockets(cfg: dict) -> list[str] | None:
+    """The socket paths the kernel will bind (from the connection file jupyter_client wrote)."""
+    conn = cfg.get("connection_file")
+    if not conn or not cfg.get("seal_ipc"):
+        return None
+    try:
+        with open(conn, encoding="utf-8") as f:
+            info = json.load(f)
+        return [f"{info['ip']}-{int(info[k])}" for k in
+                ("shell_port", "iopub_port", "stdin_port", "control_port", "hb_port")]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _seal(path: str) -> None:
+    """The IPC folder becomes read-only in the sandbox: its sockets are bound, and nothing the
+    kernel does later can replace one with a symlink for the grader to follow, or fill it."""
+    mount(None, path, MS_REMOUNT | MS_BIND | MS_RDONLY | MS_NOSUID | MS_NODEV | _mount_flags_of(path))
+
+
+def _init_loop(cfg: dict, status: Status, kernel: int) -> int:
+    """init's life: seal the IPC folder once the kernel's sockets exist; reap every child
+    until the kernel exits or the launcher says end (SIGTERM/SIGHUP); then kill every other
+    process of the namespace and reap them all. Returns the kernel's exit status."""
+    import select
+
+    code = 128 + signal.SIGKILL
     for sig in (signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, lambda s, f: _kill_quietly(kernel, signal.SIGKILL))
+        signal.signal(sig, _raise_ending)
+    try:
+        sockets = _ipc_sockets(cfg)
+        while sockets is not None:
+            if all(_is_socket(p) for p in sockets):
+                try:
+                    _seal(cfg["ipc"])
+                    status.write(event="sealed")
+                except SandboxError as exc:
+                    status.write(event="seal_failed", error=str(exc))
+                break
+            pid, st = os.waitpid(-1, os.WNOHANG)
+            if pid == kernel:
+                code = _exit_code(st)
+                raise _Ending()
+            select.select([], [], [], 0.002)
+        while True:
+            pid, st = os.wait()
+            if pid == kernel:
+                code = _exit_code(st)
+                break
+    except (_Ending, ChildProcessError):
+        pass
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
+    _kill_quietly(-1, signal.SIGKILL)    # PID 1: every other process of the namespace
     while True:
         try:
             pid, st = os.wait()
         except ChildProcessError:
-            return code
+            break
         except InterruptedError:
             continue
         if pid == kernel:
-            return os.waitstatus_to_exitcode(st) if os.WIFEXITED(st) else 128 + os.WTERMSIG(st)
+            code = _exit_code(st)
+    return code
+
+
+def _is_socket(path: str) -> bool:
+    try:
+        return stat.S_ISSOCK(os.lstat(path).st_mode)
+    except OSError:
+        return False
+
+
+def _collect(cfg: dict, drop: int | None) -> dict:
+    """After every other process of the sandbox is dead: what its work area held, and a copy
+    of the evidence files into the grader's drop folder. Everything is opened relative to a
+    descriptor with O_NOFOLLOW; only regular files, each and all together size-capped."""
+    out: dict = {}
+    area = cfg.get("area")
+    for key, path in (("area", area), ("tmp", "/tmp")):
+        try:
+            st = os.statvfs(path)
+        except (OSError, TypeError):
+            continue
+        out[f"{key}_bytes"] = (st.f_blocks - st.f_bfree) * st.f_frsize
+        out[f"{key}_full"] = st.f_bavail * st.f_frsize < (1 << 20) or st.f_favail < 16
+    if drop is None or not cfg.get("work"):
+        return out
+    refused: dict[str, str] = {}
+    copied, total, budget = 0, 0, int(cfg.get("collect_total", 128 << 20))
+    flags_dir = os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC
+    try:
+        wfd = os.open(cfg["work"], flags_dir)
+    except OSError:
+        return out
+    try:
+        for sub, rule in cfg.get("collect", {}).items():
+            suffixes, cap = tuple(rule["suffixes"]), int(rule["max_bytes"])
+            try:
+                sfd = os.open(sub, flags_dir, dir_fd=wfd)
+            except OSError:
+                continue
+            try:
+                names = sorted(n for n in os.listdir(sfd) if n.endswith(suffixes))[:64]
+                if not names:
+                    continue
+                os.mkdir(sub, 0o700, dir_fd=drop)
+                dfd = os.open(sub, flags_dir, dir_fd=drop)
+                try:
+                    for name in names:
+                        why, n = _copy_one(sfd, dfd, name, cap, budget - total)
+                        if why:
+                            refused[f"{sub}/{name}"] = why
+                        else:
+                            total += n
+                            copied += 1
+                finally:
+                    os.close(dfd)
+            except OSError:
+                continue
+            finally:
+                os.close(sfd)
+        log = cfg.get("kernel_log")
+        if log and log != "inherit":   # the tail of the kernel's own output (for a kernel that fails to start)
+            try:
+                lfd = os.open(log, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+                try:
+                    st = os.fstat(lfd)
+                    if stat.S_ISREG(st.st_mode):
+                        os.lseek(lfd, max(0, st.st_size - 4096), 0)
+                        data = os.read(lfd, 4096)
+                        ofd = os.open("kernel.log", os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW,
+                                      0o600, dir_fd=drop)
+                        os.write(ofd, data)
+                        os.close(ofd)
+                finally:
+                    os.close(lfd)
+            except OSError:
+                pass
+    finally:
+        os.close(wfd)
+    out.update(copied=copied, copied_bytes=total, refused=refused)
+    return out
+
+
+def _copy_one(sfd: int, dfd: int, name: str, cap: int, left: int) -> tuple[str, int]:
+    """Copy ``name`` from ``sfd`` to ``dfd``: ``("", bytes)`` or ``(why it was refused, 0)``."""
+    try:
+        ffd = os.open(name, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC, dir_fd=sfd)
+    except OSError as exc:
+        return ("is a symlink — refused" if exc.errno == errno.ELOOP else exc.strerror or "unreadable"), 0
+    try:
+        st = os.fstat(ffd)
+        if not stat.S_ISREG(st.st_mode):
+            return "is not a regular file — refused", 0
+        if st.st_size > cap:
+            return f"is {st.st_size / 1e6:.0f} MB — over the {cap >> 20} MB limit", 0
+        if st.st_size > left:
+            return "was not collected: the evidence files together are over their size limit", 0
+        ofd = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC,
+                      0o600, dir_fd=dfd)
+        n = 0
+        try:
+            while n <= cap:
+                b = os.read(ffd, min(1 << 20, cap + 1 - n))
+                if not b:
+                    break
+                view = memoryview(b)
+                while view:
+                    view = view[os.write(ofd, view):]
+                n += len(b)
+        finally:
+            os.close(ofd)
+        os.utime(name, ns=(st.st_atime_ns, st.st_mtime_ns), dir_fd=dfd, follow_symlinks=False)
+        return "", n
+    finally:
+        os.close(ffd)
+
+
+# --- the container tier -------------------------------------------------------------------
+
+PR_SET_CHILD_SUBREAPER = 36
+
+
+def _enter_container(cfg: dict, status: Status, watch: int | None) -> None:
+    """No namespaces (e.g. Docker's default seccomp profile refuses them), but root: the
+    kernel runs as a fresh uid with no capability, no_new_privs, rlimits and the seccomp
+    filter, in a private work folder; this process stays root as the sandbox's reaper
+    (``PR_SET_CHILD_SUBREAPER``: orphans of the kernel come back to it) and, at the end, kills
+    every process of the kernel's uid — ``kill(-1)`` *as that uid* until none is left."""
+    if os.geteuid() != 0:
+        _fail(status, True, "the container tier needs root (to give the kernel a fresh uid)")
+    _check(_libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0), "PR_SET_CHILD_SUBREAPER")
+    status.step("container tier: no namespaces; this launcher reaps and kills the kernel's uid")
+    kernel = os.fork()
+    if kernel:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        status.write(event="launcher", launcher_pid=os.getpid(), kernel_pid=kernel)
+        code = _container_wait(kernel, watch, int(cfg["kernel_uid"]))
+        status.write(event="ended", code=code)
+        status.close()
+        if watch is not None:
+            try:
+                os.write(watch, bytes([code & 0xFF]))
+            except OSError:
+                pass
+        os._exit(code)
+    try:
+        if watch is not None:
+            os.close(watch)
+        _libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        os.chdir(cfg.get("cwd", "/"))
+        _become_kernel(cfg, status, True)
+        _own_output(cfg)
+        _set_limits(cfg.get("limits", {}))
+        status.step(seccomp.install())
+    except (SandboxError, OSError) as exc:
+        _fail(status, True, f"dropping privileges: {exc}")
+    status.write(ok=True, steps=status.steps, pid_in_namespace=os.getpid(),
+                 uid=os.getuid(), caps=capabilities().get("CapEff", -1))
+    status.close()
+
+
+def _container_wait(kernel: int, watch: int | None, uid: int) -> int:
+    import select
+
+    code = 128 + signal.SIGKILL
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _raise_ending)
+    try:
+        pidfd = os.pidfd_open(kernel)
+    except (AttributeError, OSError):
+        pidfd = None
+    try:
+        poller = select.poll()
+        if watch is not None:
+            poller.register(watch, select.POLLIN | select.POLLHUP)
+        if pidfd is not None:
+            poller.register(pidfd, select.POLLIN)
+        done = False
+        while not done:
+            events = poller.poll(200 if pidfd is None else None)
+            if watch is not None and any(fd == watch for fd, _ in events):
+                try:
+                    if os.read(watch, 1) == b"":
+                        break
+                except OSError:
+                    break
+            while True:   # reap the kernel and whatever orphans came back to this process
+                pid, st = os.waitpid(-1, os.WNOHANG)
+                if pid == 0:
+                    break
+                if pid == kernel:
+                    code = _exit_code(st)
+                    done = True
+    except (_Ending, ChildProcessError):
+        pass
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
+    kill_uid(uid)
+    while True:
+        try:
+            pid, st = os.wait()
+        except ChildProcessError:
+            break
+        except InterruptedError:
+            continue
+        if pid == kernel:
+            code = _exit_code(st)
+    return code
+
+
+def kill_uid(uid: int, timeout: float = 20.0) -> bool:
+    """SIGKILL every process of ``uid``: a child of this (root) process becomes ``uid`` and
+    calls ``kill(-1, SIGKILL)`` until the kernel of Linux says no such process is left (it
+    never signals itself). This process reaps what comes back to it meanwhile. True when none
+    is left."""
+    import time
+
+    killer = os.fork()
+    if killer == 0:
+        try:
+            os.setgroups([])
+            os.setresgid(uid, uid, uid)
+            os.setresuid(uid, uid, uid)
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                try:
+                    os.kill(-1, signal.SIGKILL)
+                except ProcessLookupError:
+                    os._exit(0)
+                except OSError:
+                    os._exit(2)
+                time.sleep(0.002)
+        except BaseException:
+            os._exit(2)
+        os._exit(1)
+    while True:   # reap the zombies the kills make, until the killer is done
+        try:
+            pid, st = os.waitpid(-1, 0)
+        except ChildProcessError:
+            return False
+        except InterruptedError:
+            continue
+        if pid == killer:
+            return _exit_code(st) == 0
 
 
 def main(argv: list[str]) -> None:

@@ -39,29 +39,39 @@ class Layout:
             self.uid = kernel_uid()
 
     @property
-    def work(self) -> Path:
-        return self.root / "work"
+    def area(self) -> Path:         # the work area: a tmpfs inside the sandbox (full tier)
+        return self.root / "area"
 
     @property
-    def state(self) -> Path:
-        return self.root / "state"
+    def work(self) -> Path:
+        return self.area / "work"
+
+    @property
+    def state(self) -> Path:        # HOME, IPython and matplotlib settings: fresh every start
+        return self.area / "state"
 
     @property
     def ipc(self) -> Path:
         return self.root / "ipc"
 
     @property
-    def launch(self) -> Path:       # the grader's own: config and status, never mounted
+    def launch(self) -> Path:       # the grader's own: config, status, drops; never mounted
         return self.root / "launch"
 
     @property
     def new_root(self) -> Path:     # where the launcher builds the kernel's root file system
         return self.root / "newroot"
 
+    def drop(self, attempt: int) -> Path:   # where init copies one start's evidence files
+        return self.launch / f"drop-{attempt}"
+
     def make(self) -> None:
-        for p in (self.work, self.state / "ipython", self.state / "mpl", self.ipc, self.launch,
-                  self.new_root):
+        for p in (self.area, self.ipc, self.launch, self.new_root):
             p.mkdir(parents=True, exist_ok=True)
+        os.chmod(self.launch, 0o700)
+
+
+AREA_DIRS = ("work", "state", "state/ipython", "state/mpl")
 
 
 def _runtime_paths() -> list[str]:
@@ -150,40 +160,77 @@ def kernel_uid() -> int:
 
 
 def write_config(layout: Layout, *, env: dict[str, str], limits: dict, tmp_mb: int,
-                 attempt: int) -> Path:
-    """Write the launcher's configuration; return its path (in the grader-only folder)."""
+                 attempt: int, tier: str = "full", area_mb: int = 256, area_inodes: int = 16384,
+                 seed: list[tuple[str, str]] = (), cgroup_procs: list[str] = (),
+                 cgroup_text: str = "", collect: dict | None = None, seal_ipc: bool = False) -> Path:
+    """Write the launcher's configuration for start number ``attempt``; return its path (in
+    the grader-only folder). ``seed``: ``(grader file, path in the work area)`` to copy in."""
     uid = layout.uid
     ro = readonly_binds()
     hide = [g for g in _grader_locations() if _covered(g, ro)]
+    conn = str(layout.ipc / f"kernel-{attempt}.json")
+    drop = layout.drop(attempt)
+    if tier == "full":
+        drop.mkdir(mode=0o700, exist_ok=False)
     cfg = {
+        "tier": tier,
         "new_root": str(layout.new_root),
         "status": str(layout.launch / f"status-{attempt}.jsonl"),
         "ro": ro,
-        "rw": [str(layout.work), str(layout.state), str(layout.ipc)],
+        "rw": [str(layout.ipc)],
         "hide": hide,
         "tmp_mb": tmp_mb,
+        "area": str(layout.area), "area_mb": int(area_mb), "area_inodes": int(area_inodes),
+        "area_dirs": list(AREA_DIRS), "seed": [list(x) for x in seed],
+        "work": str(layout.work), "drop": str(drop) if tier == "full" else None,
+        "collect": collect or {},
+        "kernel_log": str(layout.state / "kernel.log"),
         "cwd": str(layout.work),
         "env": env,
         "limits": limits,
         "kernel_uid": uid,
         "kernel_gid": uid,
-        "chown": [str(layout.ipc / f"kernel-{attempt}.json")],
+        "chown": [conn],
+        "connection_file": conn, "ipc": str(layout.ipc), "seal_ipc": bool(seal_ipc),
+        "cgroup_procs": list(cgroup_procs), "cgroup_text": cgroup_text,
     }
-    if os.geteuid() == 0 and attempt == 0:  # the kernel's uid must own its folders
-        for top in (layout.work, layout.state, layout.ipc):
-            for dirpath, dirnames, filenames in os.walk(top):
-                os.lchown(dirpath, uid, uid)
-                for n in filenames + dirnames:
-                    os.lchown(os.path.join(dirpath, n), uid, uid)
+    if os.geteuid() == 0 and attempt == 0 and tier == "full":
+        os.lchown(layout.ipc, uid, uid)   # the kernel binds its sockets there (then sealed)
     path = layout.launch / f"config-{attempt}.json"
     path.write_text(json.dumps(cfg), encoding="utf-8")
     return path
 
 
-def read_status(path: Path) -> dict:
-    """The launcher's last status record: ``{"ok": bool, "steps": [...], "error": ...}``."""
+def read_events(path: Path) -> list[dict]:
+    """Every record the launcher, init and the kernel wrote to a status file, in order."""
     try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-        return json.loads(lines[-1]) if lines else {"ok": False, "error": "the launcher wrote no status"}
-    except (OSError, ValueError) as exc:
-        return {"ok": False, "error": f"no launcher status ({exc})"}
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return []
+    out = []
+    for line in text.splitlines()[:1000]:
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(rec, dict):
+            out.append(rec)
+    return out
+
+
+def read_status(path: Path) -> dict:
+    """The launcher's verdict on the sandbox: ``{"ok": bool, "steps": [...], "error": ...}``
+    (the last record that has one), merged with the other events' fields."""
+    events = read_events(path)
+    if not path.exists():
+        return {"ok": False, "error": "no launcher status (the file is missing)"}
+    verdict = [e for e in events if "ok" in e]
+    if not verdict:
+        return {"ok": False, "error": "the launcher wrote no status"}
+    out: dict = {}
+    for e in events:
+        if "ok" not in e:
+            out.update({k: v for k, v in e.items() if k != "event"})
+            out.setdefault("events", []).append(e.get("event"))
+    out.update(verdict[-1])
+    return out

@@ -115,10 +115,10 @@ def _serve_one(conn: socket.socket) -> None:
     req = json.loads(buf)
     with open(req["config"], encoding="utf-8") as f:
         cfg = json.load(f)
-    # this kernel's own output file (as a cold launch's): the warm parent's stdout is a pipe
-    # nobody drains after "ready" and its stderr a log every kernel shares — one kernel filling
-    # either would block or break the kernels forked after it
-    log = os.open(os.path.join(os.path.dirname(cfg["status"]), "kernel.log"),
+    # this sandbox's launcher and init write here (as a cold launch's do): the warm parent's
+    # stdout is a pipe nobody drains after "ready" and its stderr a log every kernel shares;
+    # the kernel itself writes to a file in its own work area (launcher._own_output)
+    log = os.open(os.path.join(os.path.dirname(cfg["status"]), "launcher.log"),
                   os.O_WRONLY | os.O_CREAT | os.O_APPEND | os.O_CLOEXEC, 0o600)
     os.dup2(log, 1)
     os.dup2(log, 2)

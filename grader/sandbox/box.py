@@ -1,0 +1,645 @@
+"""A sandbox's life, in one place: start, limits, end, clean-up, and what is left.
+
+:class:`Sandbox` owns one submission's sandbox over all its kernel starts (the first, and
+each restart after a crash or a kill). The rule it exists to keep:
+
+    **a sandbox ends when its last process is dead, and only then are its files touched —
+    and never by path with the grader's authority.**
+
+* **start** (:meth:`Sandbox.config`, :meth:`Sandbox.started`): a launcher configuration per
+  start — a *fresh* work area and HOME every time (nothing one start plants reaches the next),
+  the control group (:mod:`.cgroup`) the launcher joins before it makes the sandbox;
+* **limits**, enforced by the kernel of Linux where the machine allows it: the work area is a
+  size- and inode-limited tmpfs inside the sandbox's mount namespace (``full``); memory, a CPU
+  share and processes by the cgroup; CPU and wall time read from the kernel's own accounts
+  (:meth:`Sandbox.waited_s`: time the kernel spent *waiting for a core* is not its time).
+  Where one is unavailable, :meth:`Sandbox.fallbacks` names what replaces it;
+* **end** (:meth:`Sandbox.end`): the launcher is told to end; in ``full`` the namespace's init
+  kills every other process, reaps them, and only then copies the evidence files out (opened
+  ``O_NOFOLLOW`` relative to a descriptor, regular files only, size-capped) into a folder only
+  the grader can reach, by a descriptor it opened before ``pivot_root``; in ``container`` the
+  launcher kills every process of the kernel's uid (``kill(-1)`` as that uid, until none is
+  left). Then the grader checks that nothing is left (the cgroup is empty, no process has the
+  uid) before it reads anything;
+* **what is left** (:meth:`Sandbox.collect`, :meth:`Sandbox.close`): the evidence files, read
+  by descriptor; the grading folder removed by ``shutil.rmtree`` (descriptor-relative, it never
+  follows a symlink) only once :meth:`ended` — and in ``container``, the uid's files in
+  ``/tmp``, ``/var/tmp`` and ``/dev/shm``, each top-level entry checked by ``lstat`` for the
+  uid and removed relative to the folder's descriptor.
+
+Tiers: ``full`` (namespaces), ``container`` (no namespaces, root: a fresh uid), ``none``
+(``--no-sandbox``, the instructor's explicit choice).
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import stat
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .. import evidence as ev
+from . import cgroup as cg
+from . import policy
+
+TIERS = ("full", "container", "none")
+COLLECT = {"figures": {"suffixes": [".png"], "max_bytes": ev.MAX_PNG_BYTES},
+           "metrics": {"suffixes": [".csv"], "max_bytes": ev.MAX_CSV_BYTES}}
+TMP_FOLDERS = ("/tmp", "/var/tmp", "/dev/shm")
+MAX_AREA_ENTRIES = 20_000     # the container tier's polled work area: more is over the budget
+
+
+class SandboxRefused(RuntimeError):
+    """No tier can run here (or the container tier would expose the grader's secrets)."""
+
+
+@dataclass
+class Start:
+    """One kernel start in the sandbox."""
+
+    attempt: int
+    status: Path
+    launcher_pid: int | None = None
+    init_pid: int | None = None
+    kernel_pid: int | None = None          # the kernel's pid as the grader sees it
+    ended: dict | None = None
+    waited0: float = 0.0
+
+
+@dataclass
+class Sandbox:
+    layout: policy.Layout
+    tier: str
+    memory_mb: int = 4096
+    nproc: int = 64
+    area_mb: int = 256
+    area_inodes: int = 16384
+    tmp_mb: int = 256
+    seed: list[tuple[str, str]] = field(default_factory=list)   # (grader file, path in the area)
+    starts: list[Start] = field(default_factory=list)
+    files: dict[str, ev.WorkFile | str] = field(default_factory=dict)
+    limits_hit: list[dict] = field(default_factory=list)
+    cgroup: cg.Cgroup = field(default_factory=cg.Cgroup)
+    _cpu_samples: dict[tuple[int, float], float] = field(default_factory=dict)
+    _closed: bool = False
+
+    def __post_init__(self) -> None:
+        if self.tier not in TIERS:
+            raise ValueError(f"unknown sandbox tier {self.tier!r}")
+        if self.tier != "none":
+            self.cgroup = cg.create(self.memory_mb, self.nproc)
+        else:
+            self.cgroup = cg.Cgroup(why_not="no sandbox")
+
+    # -- start ---------------------------------------------------------------------------
+
+    def prepare(self) -> None:
+        """The grading folders. ``full``: the work area exists only inside the sandbox (a tmpfs
+        init seeds); ``container``/``none``: a host folder, private to the kernel's uid."""
+        self.layout.make()
+        if self.tier == "container":
+            os.chmod(self.layout.root, 0o711)   # the kernel's uid reaches its area, nothing else
+        if self.tier != "full":
+            self._fresh_area()
+
+    def _fresh_area(self) -> None:
+        """(container, none) An empty work area with the seed files, owned by the kernel's uid.
+        Called before the first start and after each start has *ended*."""
+        area = self.layout.area
+        if area.exists():
+            _remove_contents(area)
+        uid = self.layout.uid if self.tier == "container" else None
+        os.chmod(area, 0o711 if uid is not None else 0o700)
+        for d in policy.AREA_DIRS:
+            p = area / d
+            p.mkdir(mode=0o700)
+            if uid is not None:
+                os.lchown(p, uid, uid)
+        for src, rel in self.seed:
+            data = Path(src).read_bytes()
+            dfd = os.open(area / os.path.dirname(rel), os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW)
+            try:
+                fd = os.open(os.path.basename(rel), os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW,
+                             0o600, dir_fd=dfd)
+                try:
+                    view = memoryview(data)
+                    while view:
+                        view = view[os.write(fd, view):]
+                    if uid is not None:
+                        os.fchown(fd, uid, uid)
+                finally:
+                    os.close(fd)
+            finally:
+                os.close(dfd)
+        if self.tier == "container":
+            # the IPC folder: the kernel may create its sockets there until it is sealed
+            os.lchown(self.layout.ipc, 0, self.layout.uid)
+            os.chmod(self.layout.ipc, 0o770)
+
+    def config(self, attempt: int, env: dict[str, str], launcher_limits: dict) -> Path:
+        """The launcher's configuration for start ``attempt``."""
+        st = Start(attempt, self.layout.launch / f"status-{attempt}.jsonl")
+        self.starts.append(st)
+        return policy.write_config(
+            self.layout, env=env, limits=launcher_limits, tmp_mb=self.tmp_mb, attempt=attempt,
+            tier=self.tier, area_mb=self.area_mb, area_inodes=self.area_inodes,
+            seed=self.seed if self.tier == "full" else [], cgroup_procs=self.cgroup.procs_files(),
+            cgroup_text=self.cgroup.describe(), collect=COLLECT, seal_ipc=self.tier == "full")
+
+    @property
+    def current(self) -> Start | None:
+        return self.starts[-1] if self.starts else None
+
+    def started(self) -> dict:
+        """After the kernel answered: the launcher's verdict, and the processes' pids."""
+        st = self.current
+        assert st is not None
+        status = policy.read_status(st.status)
+        st.launcher_pid = status.get("launcher_pid")
+        st.init_pid = status.get("init_pid")
+        st.kernel_pid = status.get("kernel_pid")
+        if st.kernel_pid is None and st.init_pid:
+            try:   # init's only child before any cell runs: the kernel
+                import psutil
+
+                kids = psutil.Process(int(st.init_pid)).children()
+                st.kernel_pid = kids[0].pid if len(kids) == 1 else None
+            except Exception:
+                pass
+        st.waited0 = self.waited_s()
+        return status
+
+    async def sealed(self, timeout: float = 10.0) -> str:
+        """Wait until the IPC folder is sealed (full: init remounted it read-only in the
+        sandbox; container: the grader makes it root's). '' when sealed, else why not."""
+        import asyncio
+
+        st = self.current
+        assert st is not None
+        if self.tier == "container":
+            os.chmod(self.layout.ipc, 0o750)
+            return ""
+        if self.tier != "full":
+            return ""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            events = [e.get("event") for e in policy.read_events(st.status)]
+            if "sealed" in events:
+                return ""
+            if "seal_failed" in events or "ended" in events:
+                break
+            await asyncio.sleep(0.002)
+        return "the kernel's IPC folder could not be sealed"
+
+    # -- limits --------------------------------------------------------------------------
+
+    def processes(self) -> list:
+        """The sandbox's live processes (psutil), however they were started."""
+        import psutil
+
+        out = []
+        if self.cgroup.dirs:
+            for pid in self.cgroup.pids():
+                try:
+                    out.append(psutil.Process(pid))
+                except psutil.Error:
+                    pass
+            return out
+        st = self.current
+        if st is None:
+            return out
+        if self.tier == "container":
+            for p in psutil.process_iter(["uids"]):
+                try:
+                    if p.info["uids"] and p.info["uids"].real == self.layout.uid:
+                        out.append(p)
+                except (psutil.Error, TypeError):
+                    continue
+            return out
+        if st.init_pid:
+            try:
+                init = psutil.Process(int(st.init_pid))
+                out = [init, *init.children(recursive=True)]
+            except psutil.Error:
+                pass
+        return out
+
+    def memory_bytes(self) -> int:
+        """Memory of all the sandbox's processes together: the cgroup's count, else RSS summed."""
+        if self.cgroup.has_memory:
+            return self.cgroup.memory_bytes() or 0
+        total = 0
+        for p in self.processes():
+            try:
+                total += p.memory_info().rss
+                t = p.cpu_times()
+                self._cpu_samples[(p.pid, p.create_time())] = t.user + t.system
+            except Exception:
+                continue
+        return total
+
+    def disk_bytes(self) -> int | None:
+        """(container, none) Bytes of the work area, walked by descriptor (``os.fwalk``: never
+        through a symlink), plus files the processes hold open after unlinking them. None where
+        the kernel of Linux bounds the area itself (full: a tmpfs)."""
+        if self.tier == "full":
+            return None
+        total, seen = 0, 0
+        for _root, dirs, files, dfd in os.fwalk(self.layout.area, follow_symlinks=False):
+            for name in files + dirs:
+                seen += 1
+                try:
+                    total += os.stat(name, dir_fd=dfd, follow_symlinks=False).st_blocks * 512
+                except OSError:
+                    pass
+            if seen > MAX_AREA_ENTRIES:
+                return 1 << 62
+        for p in self.processes():
+            try:
+                for f in p.open_files():
+                    if f.path.endswith(" (deleted)"):
+                        st = os.stat(f"/proc/{p.pid}/fd/{f.fd}")
+                        total += st.st_blocks * 512 if st.st_nlink == 0 else 0
+            except Exception:
+                continue
+        return total
+
+    def waited_s(self) -> float:
+        """Seconds the kernel process (all its threads) has spent runnable but waiting for a
+        core (``/proc/PID/task/*/schedstat``): load on the machine, not the kernel's own time."""
+        st = self.current
+        pid = st.kernel_pid if st else None
+        if not pid:
+            return 0.0
+        total = 0
+        try:
+            for tid in os.listdir(f"/proc/{pid}/task"):
+                try:
+                    with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
+                        total += int(f.read().split()[1])
+                except (OSError, ValueError, IndexError):
+                    continue
+        except OSError:
+            return 0.0
+        return total / 1e9
+
+    @staticmethod
+    def can_discount_waiting() -> bool:
+        return os.path.exists("/proc/self/schedstat")
+
+    def fallbacks(self) -> list[str]:
+        """What replaces a mechanism the machine does not offer (said in every report)."""
+        out = []
+        if not self.cgroup.has_memory:
+            out.append("memory: an RSS watch over the sandbox's processes every 0.25 s")
+        if not self.cgroup.has_cpu:
+            out.append("CPU time: sampled from the sandbox's processes")
+        if "cpu" not in self.cgroup.dirs and self.cgroup.version != 2:
+            out.append("no per-sandbox CPU share")
+        if not self.cgroup.has_pids:
+            out.append("processes: RLIMIT_NPROC only")
+        if self.tier != "full":
+            out.append("disk: the work area polled every 0.25 s (by descriptor), RLIMIT_FSIZE per file")
+        if not self.can_discount_waiting():
+            out.append("time: wall clock (no schedstat); a timeout on a loaded machine is re-run once")
+        return out
+
+    def hit(self, kind: str, detail: str) -> None:
+        entry = {"kind": kind, "detail": detail[:300]}
+        if entry not in self.limits_hit:
+            self.limits_hit.append(entry)
+
+    # -- end -----------------------------------------------------------------------------
+
+    def end(self, grace: float = 15.0) -> dict:
+        """End the current start: every process of the sandbox dead, the evidence copied out
+        (full). Returns the end record (``{}`` when the sandbox had to be killed outright)."""
+        st = self.current
+        if st is None or self.tier == "none":
+            return {}
+        if st.ended is None:
+            self._tell_launcher_to_end(st)
+            deadline = time.monotonic() + grace
+            while time.monotonic() < deadline:
+                ended = [e for e in policy.read_events(st.status) if e.get("event") == "ended"]
+                if ended:
+                    st.ended = ended[-1]
+                    break
+                if not self._launcher_alive(st) and not self._anything_left():
+                    break
+                time.sleep(0.005)
+            else:
+                self._kill_everything(st)
+        self._kill_everything(st)     # normally nothing: make sure, by the kernel's accounts
+        end = st.ended or {}
+        if end.get("area_full"):
+            self.hit("disk", f"the work area ({self.area_mb} MB, {self.area_inodes} entries) was full")
+        if end.get("tmp_full"):
+            self.hit("disk", f"the private /tmp ({self.tmp_mb} MB) was full")
+        if self.cgroup.oom_kills():
+            self.hit("memory", f"the sandbox's processes together reached the memory limit "
+                               f"({self.memory_mb} MB); the kernel of Linux killed one")
+        if self.cgroup.pids_refused():
+            self.hit("processes", f"the sandbox reached its limit of {self.nproc} processes")
+        return end
+
+    def _tell_launcher_to_end(self, st: Start) -> None:
+        if st.launcher_pid:
+            try:
+                os.kill(int(st.launcher_pid), signal.SIGTERM)
+            except OSError:
+                pass
+
+    @staticmethod
+    def _pid_alive(pid) -> bool:
+        try:
+            with open(f"/proc/{int(pid)}/stat") as f:
+                return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+        except (OSError, IndexError, ValueError, TypeError):
+            return False
+
+    def _launcher_alive(self, st: Start) -> bool:
+        return bool(st.launcher_pid) and self._pid_alive(st.launcher_pid)
+
+    def _anything_left(self) -> bool:
+        return any(self._pid_alive(p.pid) for p in self.processes())
+
+    def _kill_everything(self, st: Start) -> None:
+        """SIGKILL whatever is left, by the strongest handle the tier has, until none is."""
+        if self.cgroup.dirs:
+            self.cgroup.kill_all()
+        if st.init_pid and self._pid_alive(st.init_pid):
+            try:
+                os.kill(int(st.init_pid), signal.SIGKILL)   # the PID namespace dies with it
+            except OSError:
+                pass
+        if self.tier == "container":
+            kill_uid(self.layout.uid)
+        if st.launcher_pid and self._pid_alive(st.launcher_pid):
+            try:
+                os.kill(int(st.launcher_pid), signal.SIGKILL)
+            except OSError:
+                pass
+
+    def ended(self) -> bool:
+        """True when no process of the sandbox is alive (the precondition of touching files)."""
+        if self.tier == "none":
+            return True
+        if self.cgroup.dirs and self.cgroup.pids():
+            return False
+        if self.tier == "container" and uid_processes(self.layout.uid):
+            return False
+        return not any(self._pid_alive(p) for s in self.starts
+                       for p in (s.init_pid, s.kernel_pid) if p)
+
+    # -- what is left --------------------------------------------------------------------
+
+    def collect(self) -> None:
+        """The current start's evidence files, merged over the earlier starts' (a file the
+        later start wrote again replaces the earlier one). Only after :meth:`end`."""
+        st = self.current
+        if st is None:
+            return
+        if not self.ended():
+            raise RuntimeError("the sandbox's files are touched only after it has ended")
+        if self.tier == "full":
+            drop = self.layout.drop(st.attempt)
+            got = _read_tree(drop)
+            for rel, why in ((st.ended or {}).get("refused") or {}).items():
+                if isinstance(rel, str) and isinstance(why, str):
+                    got[rel[:300]] = f"{rel[:300]} {why[:200]}"
+        else:
+            got = _read_tree(self.layout.work)
+        self.files.update(got)
+
+    def kernel_log(self, attempt: int = 0) -> str:
+        """The tail of a start's own output (full: copied out by init), for a kernel that did
+        not start: shown only for the first start, before any of the submission's code ran."""
+        r = ev.read_work_file(self.layout.drop(attempt), "kernel.log", 8192)
+        return r.data.decode(errors="replace") if isinstance(r, ev.WorkFile) else ""
+
+    def next_start(self) -> None:
+        """Between two starts (the last one ended): a fresh area in the host tiers."""
+        if not self.ended():
+            raise RuntimeError("a start may begin only once the previous one has ended")
+        if self.tier in ("container", "none"):
+            self._fresh_area()
+
+    def cpu_seconds(self) -> tuple[float | None, str]:
+        """CPU time of every process the sandbox ever ran, and how it was counted."""
+        v = self.cgroup.cpu_seconds() if self.cgroup.has_cpu else None
+        if v is not None:
+            return v, f"cgroup v{self.cgroup.version} accounting"
+        if self._cpu_samples:
+            return sum(self._cpu_samples.values()), "sampled from the processes (a lower bound)"
+        return None, "not measured"
+
+    def close(self) -> None:
+        """The end of the sandbox: nothing left alive, the uid's temporary files removed, the
+        cgroup removed. The grading folder itself is removed by :func:`remove_root`."""
+        if self._closed:
+            return
+        self._closed = True
+        for st in self.starts:
+            if st.ended is None:
+                self._kill_everything(st)
+        if self.tier == "container":
+            kill_uid(self.layout.uid)
+            for folder in TMP_FOLDERS:
+                remove_owned(folder, self.layout.uid)
+        self.cgroup.remove()
+
+
+def remove_root(sandbox: Sandbox | None, root: Path) -> None:
+    """Remove a grading folder — only once its sandbox has ended, and descriptor-relative."""
+    if sandbox is not None and not sandbox.ended():
+        sandbox.close()
+        if not sandbox.ended():
+            return    # left for the machine's owner rather than touched while alive
+    assert shutil.rmtree.avoids_symlink_attacks
+    shutil.rmtree(root, ignore_errors=True)
+
+
+# --- helpers ------------------------------------------------------------------------------
+
+def _read_tree(top: Path) -> dict[str, ev.WorkFile | str]:
+    out: dict[str, ev.WorkFile | str] = {}
+    for sub, rule in COLLECT.items():
+        try:
+            fd = os.open(top / sub, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW)
+        except OSError:
+            continue
+        try:
+            names = sorted(n for n in os.listdir(fd) if n.endswith(tuple(rule["suffixes"])))[:64]
+        finally:
+            os.close(fd)
+        for name in names:
+            out[f"{sub}/{name}"] = ev.read_work_file(top, f"{sub}/{name}", int(rule["max_bytes"]))
+    return out
+
+
+def _remove_contents(folder: Path) -> None:
+    """Remove everything inside ``folder`` relative to its descriptor (never following a link)."""
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW)
+    try:
+        for name in os.listdir(fd):
+            _remove_at(fd, name)
+    finally:
+        os.close(fd)
+
+
+def _remove_at(dfd: int, name: str) -> None:
+    try:
+        st = os.stat(name, dir_fd=dfd, follow_symlinks=False)
+    except OSError:
+        return
+    if stat.S_ISDIR(st.st_mode):
+        try:
+            sub = os.open(name, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW, dir_fd=dfd)
+        except OSError:
+            return
+        try:
+            for n in os.listdir(sub):
+                _remove_at(sub, n)
+        finally:
+            os.close(sub)
+        try:
+            os.rmdir(name, dir_fd=dfd)
+        except OSError:
+            pass
+    else:
+        try:
+            os.unlink(name, dir_fd=dfd)
+        except OSError:
+            pass
+
+
+def remove_owned(folder: str, uid: int) -> int:
+    """Remove the top-level entries of ``folder`` that belong to ``uid`` (and everything below
+    them), by descriptor. Only after every process of ``uid`` is dead. Returns how many."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW)
+    except OSError:
+        return 0
+    n = 0
+    try:
+        for name in os.listdir(fd):
+            try:
+                if os.stat(name, dir_fd=fd, follow_symlinks=False).st_uid != uid:
+                    continue
+            except OSError:
+                continue
+            _remove_at(fd, name)
+            n += 1
+    finally:
+        os.close(fd)
+    return n
+
+
+def uid_processes(uid: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                if os.stat(f"/proc/{d}").st_uid == uid:
+                    out.append(int(d))
+            except OSError:
+                continue
+    return out
+
+
+KILL_UID = ("import os, signal, time\n"
+            "end = time.monotonic() + 20\n"
+            "while time.monotonic() < end:\n"
+            "    try:\n"
+            "        os.kill(-1, signal.SIGKILL)\n"
+            "    except ProcessLookupError:\n"
+            "        raise SystemExit(0)\n"
+            "    time.sleep(0.002)\n"
+            "raise SystemExit(1)\n")
+
+
+def kill_uid(uid: int) -> bool:
+    """Every process of ``uid`` SIGKILLed (``kill(-1)`` as that uid, until none is left), from
+    the grader (root): a helper process with that uid, which never signals itself."""
+    if os.geteuid() != 0 or not uid_processes(uid):
+        return not uid_processes(uid)
+    try:
+        subprocess.run([sys.executable, "-I", "-S", "-c", KILL_UID], user=uid, group=uid,
+                       extra_groups=[], timeout=30, stdin=subprocess.DEVNULL,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd="/")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return not uid_processes(uid)
+
+
+# --- which tier ---------------------------------------------------------------------------
+
+def secrets_readable_by_other_uids(paths: list[str]) -> list[str]:
+    """Of ``paths`` (files or folders), those a uid that is neither their owner nor in their
+    group could read: a folder that some ancestor does not let 'others' traverse is safe."""
+    bad = []
+    for p in paths:
+        real = os.path.realpath(p)
+        if not os.path.exists(real):
+            continue
+        if not _reachable_by_others(real):
+            continue
+        if os.path.isdir(real):
+            for dirpath, dirnames, filenames in os.walk(real):
+                if not os.stat(dirpath).st_mode & stat.S_IXOTH:
+                    dirnames[:] = []
+                    continue
+                for n in filenames:
+                    fp = os.path.join(dirpath, n)
+                    try:
+                        st = os.stat(fp, follow_symlinks=False)
+                    except OSError:
+                        continue
+                    if stat.S_ISREG(st.st_mode) and st.st_mode & stat.S_IROTH:
+                        bad.append(fp)
+                        break
+                if bad and bad[-1].startswith(real):
+                    break
+        elif os.stat(real).st_mode & stat.S_IROTH:
+            bad.append(real)
+    return bad
+
+
+def unreachable_runtime() -> list[str]:
+    """What the kernel needs (the interpreter, the venv, the course runtime) and another uid
+    cannot reach: the container tier cannot start a kernel there."""
+    import day4
+
+    need = [sys.executable, os.path.realpath(sys.executable), sys.base_prefix, sys.prefix,
+            os.path.dirname(os.path.realpath(day4.__file__))]
+    return [p for p in dict.fromkeys(need) if os.path.exists(p) and not _reachable_by_others(p + "/x")]
+
+
+def _reachable_by_others(path: str) -> bool:
+    for d in Path(path).parents:
+        try:
+            if not os.stat(d).st_mode & stat.S_IXOTH:
+                return False
+        except OSError:
+            return False
+    return True
+
+
+def grader_secrets() -> list[str]:
+    """What the kernel must not read: the grader package (reference physics, checks, hidden
+    cases), the secret file, the course solutions."""
+    import grader
+
+    out = [os.path.realpath(p) for p in getattr(grader, "__path__", [])]
+    secret = os.environ.get("DAY4_SECRET_FILE")
+    if secret:
+        out.append(secret)
+    repo = Path(out[0]).parent if out else None
+    if repo is not None and (repo / "solutions").is_dir():
+        out.append(str(repo / "solutions"))
+    return out
