@@ -175,8 +175,8 @@ def _variant(payload_mass: float) -> dict:
 
 
 def cache_key(scene: Path, payload_mass: float = 0.0) -> dict:
-    """Everything a compiled variant depends on: the XML files' sha256 (every ``*.xml``
-    beside the scene), the other files of the model folder (name, size, mtime: hashing
+    """Everything a compiled variant depends on: where the model folder is, the XML files'
+    sha256 (every ``*.xml`` beside the scene), the other files of the model folder (name, size, mtime: hashing
     33 MB of meshes on every load would cost more than the load), the mujoco version, the
     variant."""
     folder = scene.parent
@@ -190,7 +190,10 @@ def cache_key(scene: Path, payload_mass: float = 0.0) -> dict:
         else:
             st = p.stat()
             other.append([rel, st.st_size, st.st_mtime_ns])
+    # A compiled model stores its assets' absolute paths (MjModel.paths): the same files
+    # installed elsewhere compile to other bytes, so the key says where they are.
     return {"format": CACHE_FORMAT, "mujoco": mujoco.__version__, "scene": scene.name,
+            "folder": os.path.realpath(folder),
             "xml_sha256": xml, "files": other, "variant": _variant(float(payload_mass))}
 
 

@@ -326,6 +326,9 @@ def _grade(path: Path, report: SubmissionReport, opts: Options, rerun: str | Non
         report.timings = dict(evidence.timings)
         report.cell_errors = [i.as_dict() for i in evidence.issues]
         report.errors += [i.text() for i in evidence.issues]
+        other = other_release(evidence.issues)
+        if other:
+            report.errors.insert(0, other)
         report.limits_hit = list(box.limits_hit) + _limits_in_cells(evidence.issues, lim)
         if rerun is not None:
             report.rerun = rerun
@@ -357,6 +360,18 @@ def _grade(path: Path, report: SubmissionReport, opts: Options, rerun: str | Non
             report.errors.append(f"(kept the grading folder {layout.root})")
         else:
             sandbox_box.remove_root(box, layout.root)
+
+
+def other_release(issues) -> str:
+    """A notebook made from another release of the course (an earlier one imported ``grader``
+    for its self-checks; a grading kernel has no ``grader``): say so, not a bare import error."""
+    for i in issues:
+        if i.ename == "ModuleNotFoundError" and ("'grader'" in i.evalue or "'grader." in i.evalue):
+            return (f"this notebook comes from another release of the course: cell {i.cell + 1} "
+                    f"imports the grader ({i.evalue}), which the current release's notebooks never "
+                    f"do and a grading kernel does not have. Copy your functions into the current "
+                    f"release's notebook and submit that one.")
+    return ""
 
 
 def _limits_in_cells(issues, lim: run.Limits) -> list[dict]:

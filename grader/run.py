@@ -302,6 +302,7 @@ class _Runner:
         self._budget_out = False
         self._cell = (0.0, 0.0, math.inf)   # (wall start, waited at start, budget) of the cell
         self.restart_failure = ""
+        self._ooms = 0
 
     # -- kernel lifecycle --------------------------------------------------
 
@@ -617,6 +618,13 @@ class _Runner:
                                         f"was cut, so the kernel was stopped")
             if self.box.tier == "none":
                 continue
+            if self.box.cgroup.has_memory and self.box.cgroup.oom_kills() > self._ooms:
+                self._ooms = self.box.cgroup.oom_kills()
+                self.box.hit("memory", f"the sandbox's processes together reached the memory limit "
+                                       f"({self.limits.memory_mb} MB, cgroup)")
+                return await self._kill(f"the kernel's processes used more than {self.limits.memory_mb} MB "
+                                        f"of memory together (limit {self.limits.memory_mb} MB): the "
+                                        f"kernel of Linux stopped one, and the kernel was stopped")
             if not self.box.cgroup.has_memory:
                 rss = await asyncio.to_thread(self.box.memory_bytes)
                 if rss > self.limits.memory_mb * 1024 * 1024:
@@ -624,6 +632,10 @@ class _Runner:
                                            f"(RSS watch; limit {self.limits.memory_mb} MB)")
                     return await self._kill(f"the kernel's processes used {rss / 1e6:.0f} MB of memory "
                                             f"together (limit {self.limits.memory_mb} MB)")
+            for what in self.box.full_now():
+                size = f"{self.limits.work_mb} MB, {self.limits.work_entries} entries" \
+                    if what == "work area" else f"{self.limits.tmp_mb} MB"
+                self.box.hit("disk", f"the {what} ({size}) was full")
             used = await asyncio.to_thread(self.box.disk_bytes)
             if used is not None and used > budget:
                 self.box.hit("disk", f"the work area held {used / 1e6:.0f} MB (polled; limit "

@@ -81,11 +81,12 @@ time.sleep(30)'''
 
 
 def test_many_processes_together_over_the_memory_limit_are_stopped(tmp_path):
-    """RLIMIT_AS bounds each process; the grader's watch bounds all of the kernel's together.
+    """RLIMIT_AS bounds each process; the sandbox's cgroup (or, without one, the grader's RSS
+    watch) bounds all of the kernel's together.
 
     Five children of 450 MB each: every one stays under the per-process address-space limit
     (the kernel's own ~1.2 GB of address space, most of it the warm parent's shared pages,
-    plus its block), all of them together are far over it."""
+    plus its block), all of them together (2250 MB of their own) are over the 2000 MB."""
     import nbformat
 
     from grader import grade
@@ -97,9 +98,10 @@ def test_many_processes_together_over_the_memory_limit_are_stopped(tmp_path):
     p.parent.mkdir()
     p.write_text(nbformat.writes(nb))
     opts = grade.Options(seed=1)
-    opts.limits.memory_mb = 2500
+    opts.limits.memory_mb = 2000
     opts.limits.cell_timeout = 40
     r = grade.grade_notebook(p, "s", opts)
     assert r.grader_error is None, r.errors
     died = [e for e in r.cell_errors if e["kind"] == "died"]
-    assert died and "used" in died[0]["evalue"] and "limit 2500 MB" in died[0]["evalue"], r.cell_errors
+    assert died and "used" in died[0]["evalue"] and "limit 2000 MB" in died[0]["evalue"], r.cell_errors
+    assert any(h["kind"] == "memory" for h in r.limits_hit), r.limits_hit

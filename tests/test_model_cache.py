@@ -313,7 +313,11 @@ def test_key_changes_with_the_model_files(tmp_path, scene):
         return shutil.copy2(src, dst) if src.endswith(".xml") else os.symlink(src, dst)
     shutil.copytree(scene.parent, robot, copy_function=xml_copied_rest_linked)
     copy_scene = robot / scene.name
-    assert model.cache_key(copy_scene) == model.cache_key(scene)   # content, not location
+    # a compiled model holds its assets' absolute paths: the key says where the files are,
+    # and nothing else differs for a copy with the same contents
+    here, there = model.cache_key(scene), model.cache_key(copy_scene)
+    assert here["folder"] != there["folder"]
+    assert {k: v for k, v in here.items() if k != "folder"} == {k: v for k, v in there.items() if k != "folder"}
     panda = robot / "panda.xml"
     panda.write_text(panda.read_text().replace("<!-- Visual meshes -->", "<!-- edited -->", 1))
     edited = model.cache_key(copy_scene)
@@ -323,6 +327,23 @@ def test_key_changes_with_the_model_files(tmp_path, scene):
     mesh.unlink()                                      # the link, not the wheel's file
     mesh.write_bytes(data + b"\n")
     assert model.cache_key(copy_scene)["files"] != edited["files"]
+
+
+def test_two_installations_sharing_a_cache_each_read_their_own_bytes(tmp_path, scene):
+    """The same model files at two places (two checkouts' venvs) and one cache folder: each
+    reads an entry whose bytes are those its own XML compiles to (the cache once gave one
+    installation the other's entry: 40,368,371 vs 40,371,118 bytes)."""
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    scenes = []
+    for name in ("a", "a-much-longer-installation-path"):
+        robot = tmp_path / name / scene.parent.name
+        shutil.copytree(scene.parent, robot, symlinks=False)
+        scenes.append(robot / scene.name)
+    for s_ in scenes + scenes:          # twice: the second round reads the cache
+        got = model._load_or_build(s_, 0.0, cache)
+        assert np.array_equal(saved_bytes(got), saved_bytes(model._build(s_, 0.0))), s_
+    assert len(list(cache.glob("*.mjb"))) == 2
 
 
 def test_cache_dir_resolution(monkeypatch, tmp_path):

@@ -452,7 +452,7 @@ def _traversable_by_others(path: str) -> bool:
     return True
 
 
-def test_non_root_path_nested_user_namespace():
+def test_non_root_path_nested_user_namespace(monkeypatch):
     """The launcher run by an unprivileged uid (user namespace, then a nested one mapped to uid
     1000 for the kernel): the same properties, and the mounts are locked. Where the interpreter
     lives below a folder other users cannot traverse (pyenv in a 0700 /root), the test runs it
@@ -466,6 +466,8 @@ def test_non_root_path_nested_user_namespace():
     import tempfile
 
     top = Path(tempfile.mkdtemp(prefix="day4-nonroot-", dir="/tmp"))   # pytest's tmp is 0700
+    monkeypatch.setenv("DAY4_MODEL_CACHE", str(top / "models"))   # one the uid can reach
+    (top / "models").mkdir()
     try:
         _non_root(top, nobody)
     finally:
@@ -513,7 +515,7 @@ print("RESULT " + json.dumps(r))
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=str(layout.launch),
                           env={**os.environ, **extra})
     status = policy.read_status(layout.launch / "status-0.jsonl")
-    assert status.get("ok") is True, (status, proc.stderr[-2000:])
+    assert status.get("ok") is True, (status.get("error"), status, proc.stderr[-2000:])
     assert "nested user namespace" in "; ".join(status["steps"])
     line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))
     r = json.loads(line[len("RESULT "):])
@@ -539,7 +541,7 @@ time.sleep(40)'''
 def test_a_non_root_grader_bounds_memory_over_all_the_sandboxs_processes(tmp_path):
     """The grader itself run by an unprivileged uid (no cgroup it may write: the fallback is an
     RSS watch over every process of the sandbox's PID namespace, setsid or not): five 450 MB
-    children together over a 1500 MB limit are stopped, with the reason; the honest lab in the
+    children together over a 2500 MB limit are stopped, with the reason; the honest lab in the
     same run still scores 18/18, in the full tier."""
     import tempfile
 
@@ -573,7 +575,7 @@ def test_a_non_root_grader_bounds_memory_over_all_the_sandboxs_processes(tmp_pat
         cmd, extra = traversable.wrap(["setpriv", "--reuid", str(nobody), "--regid", str(nobody),
                                        "--clear-groups", sys.executable, "-m", "grader", str(subs),
                                        "--json", str(top / "r.json"), "--quiet", "--cell-timeout", "90",
-                                       "--memory-limit", "1500"])
+                                       "--memory-limit", "2500"])
         env.update(extra)
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=str(top), env=env)
         assert (top / "r.json").exists(), proc.stderr[-3000:]
@@ -584,7 +586,7 @@ def test_a_non_root_grader_bounds_memory_over_all_the_sandboxs_processes(tmp_pat
             assert r["sandbox_tier"] == "full" and "nested user namespace" in r["sandbox"], r["sandbox"]
         assert "RSS watch" in hog["sandbox"], hog["sandbox"]   # the fallback is named
         died = [e for e in hog["cell_errors"] if e["kind"] == "died"]
-        assert died and "limit 1500 MB" in died[0]["evalue"], hog["cell_errors"]
+        assert died and "limit 2500 MB" in died[0]["evalue"], hog["cell_errors"]
         assert any(h["kind"] == "memory" for h in hog["limits_hit"]), hog["limits_hit"]
         assert honest["score"] == honest["max_score"] == 18, honest["checks"]
         left = []

@@ -43,6 +43,7 @@ def self_test(tier: str = "full") -> tuple[bool, str]:
                                   attempt=0, tier=tier, area_mb=4)
         cfg_data = json.loads(cfg.read_text())
         cfg_data["chown"] = []
+        cfg_data["kernel_log"] = "inherit"   # its own no-op: its error, if any, is the reason
         cfg.write_text(json.dumps(cfg_data))
         try:
             p = subprocess.run([sys.executable, "-I", "-m", "grader.sandbox.launcher", str(cfg), "--",
@@ -53,6 +54,10 @@ def self_test(tier: str = "full") -> tuple[bool, str]:
         status = policy.read_status(layout.launch / "status-0.jsonl")
         if p.returncode == 0 and status.get("ok"):
             return True, "; ".join(status.get("steps", []))
+        if status.get("ok"):
+            return False, ("the sandbox was made, but the interpreter could not run inside it "
+                           f"(exit status {p.returncode}): "
+                           + (p.stderr.decode(errors="replace").strip()[-300:] or "no message"))
         return False, str(status.get("error") or p.stderr.decode(errors="replace")[-300:] or
                           f"exit status {p.returncode}")
     finally:

@@ -268,6 +268,22 @@ class Sandbox:
                 continue
         return total
 
+    def full_now(self) -> list[str]:
+        """(full) Which of the kernel's size-limited file systems are full right now: the work
+        area and /tmp, measured (``statvfs`` only) through init's root."""
+        st = self.current
+        if self.tier != "full" or st is None or not st.init_pid or st.ended is not None:
+            return []
+        out = []
+        for what, path in (("work area", str(self.layout.area)), ("/tmp", "/tmp")):
+            try:
+                v = os.statvfs(f"/proc/{int(st.init_pid)}/root{path}")
+            except OSError:
+                continue
+            if v.f_bavail * v.f_frsize < (1 << 20) or v.f_favail < 16:
+                out.append(what)
+        return out
+
     def waited_s(self) -> float:
         """Seconds the kernel process (all its threads) has spent runnable but waiting for a
         core (``/proc/PID/task/*/schedstat``): load on the machine, not the kernel's own time."""
@@ -323,17 +339,17 @@ class Sandbox:
             return {}
         if st.ended is None:
             self._tell_launcher_to_end(st)
-            deadline = time.monotonic() + grace
-            while time.monotonic() < deadline:
+        deadline, rounds = time.monotonic() + grace, 0
+        while rounds < 3:
+            if st.ended is None:
                 ended = [e for e in policy.read_events(st.status) if e.get("event") == "ended"]
-                if ended:
-                    st.ended = ended[-1]
-                    break
-                if not self._launcher_alive(st) and not self._anything_left():
-                    break
-                time.sleep(0.005)
-            else:
+                st.ended = ended[-1] if ended else None
+            if not self._start_alive(st):
+                break
+            if time.monotonic() > deadline:
                 self._kill_everything(st)
+                deadline, rounds = time.monotonic() + 5.0, rounds + 1
+            time.sleep(0.005)
         self._kill_everything(st)     # normally nothing: make sure, by the kernel's accounts
         end = st.ended or {}
         if end.get("area_full"):
@@ -368,6 +384,14 @@ class Sandbox:
     def _anything_left(self) -> bool:
         return any(self._pid_alive(p.pid) for p in self.processes())
 
+    def _start_alive(self, st: Start) -> bool:
+        """Is any process of this start alive (its launcher, init, kernel, or a cgroup member)?"""
+        if any(p and self._pid_alive(p) for p in (st.launcher_pid, st.init_pid, st.kernel_pid)):
+            return True
+        if self.cgroup.dirs and self.cgroup.pids():
+            return True
+        return self.tier == "container" and bool(uid_processes(self.layout.uid))
+
     def _kill_everything(self, st: Start) -> None:
         """SIGKILL whatever is left, by the strongest handle the tier has, until none is."""
         if self.cgroup.dirs:
@@ -396,6 +420,19 @@ class Sandbox:
         return not any(self._pid_alive(p) for s in self.starts
                        for p in (s.init_pid, s.kernel_pid) if p)
 
+    def _alive_text(self) -> str:
+        alive = [p for s in self.starts for p in (s.launcher_pid, s.init_pid, s.kernel_pid)
+                 if p and self._pid_alive(p)]
+        uidp = []
+        if self.tier == "container":
+            for pid in uid_processes(self.layout.uid):
+                try:
+                    with open(f"/proc/{pid}/stat") as f:
+                        uidp.append(f.read()[:80])
+                except OSError:
+                    pass
+        return f"alive: {alive}, cgroup: {self.cgroup.pids()}, tier {self.tier}, uid's: {uidp}"
+
     # -- what is left --------------------------------------------------------------------
 
     def collect(self) -> None:
@@ -405,7 +442,8 @@ class Sandbox:
         if st is None:
             return
         if not self.ended():
-            raise RuntimeError("the sandbox's files are touched only after it has ended")
+            raise RuntimeError("the sandbox's files are touched only after it has ended "
+                               f"({self._alive_text()})")
         if self.tier == "full":
             drop = self.layout.drop(st.attempt)
             got = _read_tree(drop)
@@ -541,26 +579,37 @@ def remove_owned(folder: str, uid: int) -> int:
 
 
 def uid_processes(uid: int) -> list[int]:
-    out = []
+    """Live (not zombie) processes whose real uid is ``uid``."""
+    from .launcher import live_processes_of
+
+    return live_processes_of(uid)
+
+
+KILL_UID = r"""
+import os, signal, time
+def live(uid, me):
     for d in os.listdir("/proc"):
-        if d.isdigit():
+        if d.isdigit() and int(d) != me:
             try:
-                if os.stat(f"/proc/{d}").st_uid == uid:
-                    out.append(int(d))
+                with open(f"/proc/{d}/status") as f:
+                    text = f.read(2048)
             except OSError:
                 continue
-    return out
-
-
-KILL_UID = ("import os, signal, time\n"
-            "end = time.monotonic() + 20\n"
-            "while time.monotonic() < end:\n"
-            "    try:\n"
-            "        os.kill(-1, signal.SIGKILL)\n"
-            "    except ProcessLookupError:\n"
-            "        raise SystemExit(0)\n"
-            "    time.sleep(0.002)\n"
-            "raise SystemExit(1)\n")
+            fields = dict(l.split(":", 1) for l in text.splitlines() if ":" in l)
+            if int(fields.get("Uid", "-1 ").split()[0]) == uid and fields.get("State", "").split()[:1] != ["Z"]:
+                return True
+    return False
+me, end = os.getpid(), time.monotonic() + 20
+while time.monotonic() < end:
+    try:
+        os.kill(-1, signal.SIGKILL)
+    except ProcessLookupError:
+        raise SystemExit(0)
+    if not live(os.getuid(), me):
+        raise SystemExit(0)
+    time.sleep(0.002)
+raise SystemExit(1)
+"""
 
 
 def kill_uid(uid: int) -> bool:

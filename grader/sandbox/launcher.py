@@ -226,6 +226,11 @@ def _build_root(cfg: dict, status: Status, as_root: bool) -> str:
         _bind(new_root, src, writable=writable, status=status)
     for p in cfg.get("hide", []):
         _hide(new_root, p)
+    for link, target in cfg.get("links", []):   # e.g. a .venv reached through a symlink
+        dst = new_root + link
+        if not os.path.lexists(dst):
+            _mkdirs(os.path.dirname(dst))
+            os.symlink(target, dst)
     if cfg.get("area"):
         _make_area(new_root, cfg, owner, as_root)
     # /dev: a few device nodes, shared memory, the std streams
@@ -875,11 +880,34 @@ def _container_wait(kernel: int, watch: int | None, uid: int) -> int:
     return code
 
 
+def live_processes_of(uid: int, but: int = 0) -> list[int]:
+    """Pids whose real uid is ``uid`` and that are not zombies (a zombie holds nothing, and
+    ``kill`` still "succeeds" on it until its parent reaps it)."""
+    out = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit() or int(d) == but:
+            continue
+        try:
+            with open(f"/proc/{d}/status") as f:
+                state = real = None
+                for line in f:
+                    if line.startswith("State:"):
+                        state = line.split()[1]
+                    elif line.startswith("Uid:"):
+                        real = int(line.split()[1])
+                        break
+        except (OSError, ValueError, IndexError):
+            continue
+        if real == uid and state != "Z":
+            out.append(int(d))
+    return out
+
+
 def kill_uid(uid: int, timeout: float = 20.0) -> bool:
     """SIGKILL every process of ``uid``: a child of this (root) process becomes ``uid`` and
-    calls ``kill(-1, SIGKILL)`` until the kernel of Linux says no such process is left (it
-    never signals itself). This process reaps what comes back to it meanwhile. True when none
-    is left."""
+    calls ``kill(-1, SIGKILL)`` (which never signals the caller) until no live process of the
+    uid but itself is left. This process reaps what comes back to it meanwhile. True when
+    none is left."""
     import time
 
     killer = os.fork()
@@ -888,6 +916,7 @@ def kill_uid(uid: int, timeout: float = 20.0) -> bool:
             os.setgroups([])
             os.setresgid(uid, uid, uid)
             os.setresuid(uid, uid, uid)
+            me = os.getpid()
             end = time.monotonic() + timeout
             while time.monotonic() < end:
                 try:
@@ -896,6 +925,8 @@ def kill_uid(uid: int, timeout: float = 20.0) -> bool:
                     os._exit(0)
                 except OSError:
                     os._exit(2)
+                if not live_processes_of(uid, but=me):
+                    os._exit(0)
                 time.sleep(0.002)
         except BaseException:
             os._exit(2)

@@ -115,6 +115,24 @@ def readonly_binds() -> list[str]:
     return base
 
 
+def symlinks_on_the_way() -> list[list[str]]:
+    """``[link, target]`` for every symlink on the way to the interpreter, the venv and the
+    course runtime (a ``.venv`` reached through a symlink): only their real paths are bound
+    into the kernel's root, so the links are made again there."""
+    import day4
+
+    out: list[list[str]] = []
+    for p in (sys.executable, sys.prefix, str(Path(day4.__file__).parent)):
+        path = Path(os.path.abspath(p))
+        for i in range(2, len(path.parts) + 1):
+            part = Path(*path.parts[:i])
+            if part.is_symlink():
+                entry = [str(part), os.readlink(part)]
+                if entry not in out:
+                    out.append(entry)
+    return out
+
+
 def kernel_env(layout: Layout, *, git_sha: str | None) -> dict[str, str]:
     """The kernel's whole environment: a whitelist (a grader's environment may hold tokens,
     and student code can echo anything it reads into its feedback page)."""
@@ -179,6 +197,7 @@ def write_config(layout: Layout, *, env: dict[str, str], limits: dict, tmp_mb: i
         "ro": ro,
         "rw": [str(layout.ipc)],
         "hide": hide,
+        "links": symlinks_on_the_way(),
         "tmp_mb": tmp_mb,
         "area": str(layout.area), "area_mb": int(area_mb), "area_inodes": int(area_inodes),
         "area_dirs": list(AREA_DIRS), "seed": [list(x) for x in seed],
