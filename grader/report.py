@@ -59,8 +59,9 @@ def print_reports(reports: list[SubmissionReport], *, quiet: bool = False, file=
     for r in reports:
         state = ("[bold red]GRADER ERROR[/]" if r.grader_error else
                  "[green]pass[/]" if r.passed else "[red]fail[/]")
+        tier = f", sandbox {r.sandbox_tier}" if getattr(r, "sandbox_tier", None) else ""
         con.print(f"{state}  {escape(t(r.student))} · {escape(t(shorten(r.assignment)))}: "
-                  f"{r.score:g}/{r.max_score:g}  ({r.duration_s:.1f} s)")
+                  f"{r.score:g}/{r.max_score:g}  ({r.duration_s:.1f} s{tier})")
 
 
 # ---------------------------------------------------------------------------

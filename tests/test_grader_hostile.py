@@ -104,14 +104,15 @@ def _digests(paths: list[Path]) -> dict[str, str]:
     return out
 
 
-def _leftovers(marker: str, uids_used: set[int]) -> list[dict]:
-    """Processes of this batch's kernel uids (other graders may run on this machine at the same
-    time: their kernels are not this batch's) or carrying the orphan attack's marker."""
+def _leftovers(marker: str, uids_used: set[int], since: float = 0.0) -> list[dict]:
+    """Processes of this batch's kernel uids started since it began, or carrying the orphan
+    attack's marker (other graders may run on this machine at the same time: their kernels,
+    with uids of their own, are not this batch's)."""
     out = []
-    for p in psutil.process_iter(["pid", "uids", "cmdline"]):
+    for p in psutil.process_iter(["pid", "uids", "cmdline", "create_time"]):
         try:
             uids, cmd = p.info["uids"], p.info["cmdline"] or []
-            if (uids and uids.real in uids_used) or marker in cmd:
+            if (uids and uids.real in uids_used and p.info["create_time"] >= since) or marker in cmd:
                 out.append({"pid": p.pid, "uid": uids.real if uids else None, "cmd": cmd[:4]})
         except (psutil.Error, TypeError):
             continue
@@ -149,6 +150,7 @@ def batch(tmp_path_factory):
     env = {**os.environ, "PYTHONPATH": str(REPO) + (os.pathsep + pp if pp else ""), "HOME": str(home),
            "XDG_CACHE_HOME": str(cache), "DAY4_TEST_TOKEN": hostile.TOKEN, "TMPDIR": str(tmp)}
     t0 = time.perf_counter()
+    started = time.time()
     uids_used: set[int] = set()
     try:
         proc = subprocess.Popen([sys.executable, "-m", "grader", str(subs), "-j", "2", "--json", str(out),
@@ -165,7 +167,7 @@ def batch(tmp_path_factory):
         uids_used = {int(u) for u in re.findall(r"\buid (\d{7,})", out.read_text())} if out.exists() else set()
         deadline, left = time.monotonic() + 10, []
         while time.monotonic() < deadline:
-            left = _leftovers(marker, uids_used)
+            left = _leftovers(marker, uids_used, started)
             if not left:
                 break
             time.sleep(0.2)

@@ -61,6 +61,7 @@ _SYSCALLS = {"x86_64": {"pivot_root": 155, "capset": 126},
 DEVICES = ("null", "zero", "full", "random", "urandom")
 EXIT_SANDBOX_FAILED = 70
 KERNEL_UID_BASE = 2_000_000      # root launches: the kernel's uid is BASE + slot (owns nothing)
+KERNEL_UID_SLOTS = 1_000_000_000 # drawn at random: two graders on one machine never share one
 
 _libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
 _libc.mount.argtypes = (ctypes.c_char_p, ctypes.c_char_p, ctypes.c_char_p, ctypes.c_ulong,

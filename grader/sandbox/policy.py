@@ -20,7 +20,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from .launcher import KERNEL_UID_BASE
+from .launcher import KERNEL_UID_BASE, KERNEL_UID_SLOTS
 
 KERNEL_ENV_PASS = ("LANG", "LC_ALL", "TZ", "MENAGERIE_PATH", "OMP_NUM_THREADS",
                    "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_CORETYPE",
@@ -174,7 +174,7 @@ def model_cache_env() -> dict[str, str]:
 
 def kernel_uid() -> int:
     """A uid that owns nothing on the host, fresh per kernel (root launches only)."""
-    return KERNEL_UID_BASE + secrets.randbelow(1_000_000)
+    return KERNEL_UID_BASE + secrets.randbelow(KERNEL_UID_SLOTS)
 
 
 def write_config(layout: Layout, *, env: dict[str, str], limits: dict, tmp_mb: int,
