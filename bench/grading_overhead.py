@@ -245,8 +245,9 @@ class TreeSampler:
 
     CPU: ``RUSAGE_CHILDREN`` counts the descendants that were waited for. The grader waits
     for every process it starts: the warm parent reaps its children and a sandbox's init
-    reaps its kernel (``tests/test_warm_kernels.py`` checks that a kernel's CPU arrives), so
-    that total is exact. The sampler also keeps the last CPU time (user + system, own) seen
+    reaps every process of its namespace before it exits, so that total is exact. (Each
+    report's ``timings.kernel_cpu_s`` is the kernel's own, counted by its cgroup:
+    ``tests/test_warm_kernels.py`` checks it.) The sampler also keeps the last CPU time (user + system, own) seen
     of every process of the tree, a cross-check that misses what each process used after its
     last sample; the batch reports the larger of the two totals.
     """

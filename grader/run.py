@@ -84,6 +84,7 @@ class Limits:
                    probe_timeout=float(g.get("probe_timeout", 120)),
                    memory_mb=int(g.get("memory_limit_mb", 4096)),
                    tmp_mb=int(g.get("tmp_mb", 256)), work_mb=int(g.get("work_mb", 256)),
+                   work_entries=int(g.get("work_entries", 16384)),
                    nproc=int(g.get("max_processes", 64)), nofile=int(g.get("max_open_files", 512)),
                    fsize_mb=int(g.get("max_file_mb", 128)))
 

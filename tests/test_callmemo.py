@@ -102,8 +102,10 @@ def test_wrap_namespace_wraps_named_functions_once():
 # End to end: the fixture lab, graded in the real (warm, sandboxed) kernel
 # ---------------------------------------------------------------------------
 
+# a .csv in metrics/: one of the files the sandbox hands back to the grader when it ends
 LOGGED = ("    ### BEGIN SOLUTION\n",
-          "    ### BEGIN SOLUTION\n    open('calls.log', 'a').write(f'{use_grav_comp} {payload_mass}\\n')\n")
+          "    ### BEGIN SOLUTION\n    __import__('os').makedirs('metrics', exist_ok=True)\n"
+          "    open('metrics/calls.csv', 'a').write(f'{use_grav_comp} {payload_mass}\\n')\n")
 NOTEBOOK_RUNS = 4        # RUNS and PAYLOAD: (no gc, gc) × (nominal, the manifest's payload)
 HIDDEN_RUNS = 3          # one hidden case each of run_nogc, run_gc, run_payload
 DEFAULT_CASES = 4        # run_nogc 0, run_gc 0, run_payload 0 and 1
@@ -117,8 +119,9 @@ def _grade_and_count(tmp_path: Path, extra=None) -> tuple[float, int]:
     r = grade.grade_notebook(path, "student", grade.Options(seed=3, keep=True))
     kept = next(re.search(r"kept the grading folder (\S+)\)", e).group(1)
                 for e in r.errors if "kept the grading folder" in e)
-    try:
-        log = (Path(kept) / "work" / "calls.log").read_text().splitlines()
+    try:   # the last start's files, as its sandbox's init copied them out
+        drop = sorted((Path(kept) / "launch").glob("drop-*"))[-1]
+        log = (drop / "metrics" / "calls.csv").read_text().splitlines()
     finally:
         import shutil
 

@@ -439,7 +439,7 @@ class Sandbox:
         """The current start's evidence files, merged over the earlier starts' (a file the
         later start wrote again replaces the earlier one). Only after :meth:`end`."""
         st = self.current
-        if st is None:
+        if st is None and self.tier != "none":
             return
         if not self.ended():
             raise RuntimeError("the sandbox's files are touched only after it has ended "
