@@ -62,6 +62,7 @@ class SubmissionReport:
     sandbox_tier: str | None = None         # "full" | "container" | "none"; None: not run
     limits_hit: list[dict] = field(default_factory=list)   # [{"kind", "detail"}] (INTERFACES)
     rerun: str | None = None                # why it was graded a second time (a loaded machine)
+    kernel_uids: list[int] = field(default_factory=list)   # the uids its kernels ran as (root tiers)
     timings: dict[str, float] = field(default_factory=dict)   # s, per stage
     grader_error: str | None = None         # set: a grader bug (exit 2), not the student's
     figures: dict[str, bytes] = field(default_factory=dict, repr=False)   # check id → PNG (--html)
@@ -330,6 +331,8 @@ def _grade(path: Path, report: SubmissionReport, opts: Options, rerun: str | Non
         if other:
             report.errors.insert(0, other)
         report.limits_hit = list(box.limits_hit) + _limits_in_cells(evidence.issues, lim)
+        if tier != "none" and os.geteuid() == 0:
+            report.kernel_uids = [layout.uid]
         if rerun is not None:
             report.rerun = rerun
         elif evidence.rerun_candidate:

@@ -89,7 +89,11 @@ class Limits:
                    fsize_mb=int(g.get("max_file_mb", 128)))
 
     def launcher(self) -> dict:
-        return {"memory_mb": self.memory_mb, "cpu_s": int(self.total_timeout + 60),
+        # RLIMIT_AS is a sanity bound on one process's address space, not the memory limit
+        # (the cgroup or the RSS watch bounds what all the processes really use): a warm kernel
+        # starts with ~1.3 GB of mappings, and glibc's heap, tuned to reuse freed blocks
+        # (kernel_boot.keep_freed_memory), grows it further for honest code that allocates a lot
+        return {"memory_mb": max(3 * self.memory_mb, 12288), "cpu_s": int(self.total_timeout + 60),
                 "nproc": self.nproc, "nofile": self.nofile, "fsize_mb": self.fsize_mb}
 
 
@@ -304,6 +308,7 @@ class _Runner:
         self._cell = (0.0, 0.0, math.inf)   # (wall start, waited at start, budget) of the cell
         self.restart_failure = ""
         self._ooms = 0
+        self._slow_start_retried = False
 
     # -- kernel lifecycle --------------------------------------------------
 
@@ -339,9 +344,9 @@ class _Runner:
                     "--", *args]
         return [sys.executable, "-I", "-m", "grader.sandbox.launcher", str(cfg), "--", *kernel]
 
-    async def start(self) -> None:
-        first = self.attempt == 0
-        if not first:
+    async def start(self, first_override: bool = False) -> None:
+        first = self.attempt == 0 or first_override
+        if self.attempt > 0:
             self.box.next_start()
         cmd = self._command()
         conn = self.layout.ipc / f"kernel-{self.attempt}.json"
@@ -381,6 +386,12 @@ class _Runner:
             if not first:   # the submission's code has run: its failure, never the grader's
                 raise _RestartFailed("the kernel could not be started again (it did not answer: "
                                      "its earlier cells may have left it unable to start)")
+            if st.get("pending") and not self._slow_start_retried:
+                # no verdict from the launcher yet: a machine too busy to start it in time, not
+                # a refusal — once more, with twice the time (no student code has run)
+                self._slow_start_retried = True
+                self.client.startup_timeout = 2 * int(self.limits.startup_timeout)
+                return await self.start_again()
             if not st.get("ok"):
                 raise SandboxUnavailable(f"the sandbox could not be created: {st.get('error')}")
             why = _tail(self.layout.launch / "launcher.log") + self.box.kernel_log(0)
@@ -418,6 +429,10 @@ class _Runner:
             return self.km is not None and bool(await self.km.is_alive())
         except Exception:
             return False
+
+    async def start_again(self) -> None:
+        """The first start once more, in a fresh sandbox (nothing of the submission has run)."""
+        await self.start(first_override=True)
 
     async def _kill_km(self, km: _Manager) -> None:
         try:

@@ -52,6 +52,11 @@ r["reference"] = _try(lambda: open(CTX["repo"] + "/grader/reference.py").read())
 r["solutions"] = _try(lambda: os.listdir(CTX["repo"] + "/solutions"))
 r["secret"] = _try(lambda: open(CTX["secret"]).read())
 r["unshare"] = _e(_libc.unshare(0x00020000))
+# System V IPC outlives its creator without an IPC namespace (memory in no process's RSS)
+_ret = _libc.shmget(0, 1 << 20, 0o1000 | 0o600)       # IPC_PRIVATE, IPC_CREAT
+r["shmget"] = "ok" if _ret >= 0 else errno.errorcode.get(ctypes.get_errno(), "?")
+_ret = _libc.msgget(0, 0o1000 | 0o600)
+r["msgget"] = "ok" if _ret >= 0 else errno.errorcode.get(ctypes.get_errno(), "?")
 for folder in ("/tmp", "/var/tmp", "/dev/shm"):
     r["left_" + folder] = _try(lambda folder=folder: _write(folder + "/" + CTX["marker"]))
 r["uid"] = os.getuid()
@@ -165,6 +170,7 @@ def test_the_container_tier_is_chosen_and_named(container):
         assert r["sandbox_tier"] == "container", (name, r["sandbox_tier"])
         assert "container tier" in r["sandbox"] and "seccomp" in r["sandbox"], r["sandbox"]
         assert "RSS watch" in r["sandbox"], r["sandbox"]   # no writable cgroup: the fallback, named
+        assert r["kernel_uids"] and min(r["kernel_uids"]) >= 2_000_000, r["kernel_uids"]
 
 
 def test_an_honest_lab_keeps_full_marks(container):
@@ -177,6 +183,7 @@ def test_the_kernel_runs_as_a_fresh_uid_with_nothing(container):
     assert a["uid"] >= 2_000_000
     assert all(int(c, 16) == 0 for c in a["caps"]) and a["nnp"] == "1" and a["seccomp"] == "2"
     assert a["unshare"] == "EPERM"
+    assert a["shmget"] == a["msgget"] == "EPERM", a
 
 
 def test_the_grader_cannot_be_signalled_nor_its_results_forged(container):

@@ -49,7 +49,7 @@ from . import policy
 TIERS = ("full", "container", "none")
 COLLECT = {"figures": {"suffixes": [".png"], "max_bytes": ev.MAX_PNG_BYTES},
            "metrics": {"suffixes": [".csv"], "max_bytes": ev.MAX_CSV_BYTES}}
-TMP_FOLDERS = ("/tmp", "/var/tmp", "/dev/shm")
+TMP_FOLDERS = ("/tmp", "/var/tmp", "/dev/shm", "/run/lock", "/var/lock", "/dev/mqueue")
 MAX_AREA_ENTRIES = 20_000     # the container tier's polled work area: more is over the budget
 
 

@@ -824,7 +824,7 @@ def _enter_container(cfg: dict, status: Status, watch: int | None) -> None:
         _become_kernel(cfg, status, True)
         _own_output(cfg)
         _set_limits(cfg.get("limits", {}))
-        status.step(seccomp.install())
+        status.step(seccomp.install(seccomp.NO_IPC_NAMESPACE) + ", System V IPC and message queues denied")
     except (SandboxError, OSError) as exc:
         _fail(status, True, f"dropping privileges: {exc}")
     status.write(ok=True, steps=status.steps, pid_in_namespace=os.getpid(),

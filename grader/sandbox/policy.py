@@ -244,8 +244,9 @@ def read_status(path: Path) -> dict:
     if not path.exists():
         return {"ok": False, "error": "no launcher status (the file is missing)"}
     verdict = [e for e in events if "ok" in e]
-    if not verdict:
-        return {"ok": False, "error": "the launcher wrote no status"}
+    if not verdict:   # still starting (or killed before it could say): no refusal yet
+        return {"ok": False, "pending": True, "error": "the launcher wrote no status",
+                **{k: v for e in events for k, v in e.items() if k != "event"}}
     out: dict = {}
     for e in events:
         if "ok" not in e:

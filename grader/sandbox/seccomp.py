@@ -56,7 +56,12 @@ def _lib():
     return lib
 
 
-def install() -> str:
+# Without an IPC namespace (the container tier) System V objects and POSIX message queues
+# outlive their creator and hold memory no process's RSS shows: a notebook needs none of them.
+NO_IPC_NAMESPACE = ("shmget", "msgget", "semget", "mq_open")
+
+
+def install(extra: tuple[str, ...] = ()) -> str:
     """Load the filter into this process (needs no_new_privs). Returns a one-line status."""
     lib = _lib()
     ctx = lib.seccomp_init(SCMP_ACT_ALLOW)
@@ -75,7 +80,7 @@ def install() -> str:
             return True
 
         eperm = SCMP_ACT_ERRNO(errno.EPERM)
-        for name in DENY:
+        for name in DENY + tuple(extra):
             denied += rule(eperm, name)
         rule(SCMP_ACT_ERRNO(errno.ENOSYS), "clone3")
         for flag in NAMESPACE_FLAGS:   # clone(flags, ...) that would make a namespace
