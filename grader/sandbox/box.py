@@ -613,8 +613,10 @@ raise SystemExit(1)
 
 
 def kill_uid(uid: int) -> bool:
-    """Every process of ``uid`` SIGKILLed (``kill(-1)`` as that uid, until none is left), from
-    the grader (root): a helper process with that uid, which never signals itself."""
+    """Every process of ``uid`` SIGKILLed (``kill(-1)`` as that uid, until no live one is
+    left), from the grader (root): a helper process with that uid, which never signals itself
+    — the interpreter run afresh when the uid can reach it, else a forked child of this process
+    that only makes system calls. True when none is left."""
     if os.geteuid() != 0 or not uid_processes(uid):
         return not uid_processes(uid)
     try:
@@ -623,6 +625,33 @@ def kill_uid(uid: int) -> bool:
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd="/")
     except (OSError, subprocess.SubprocessError):
         pass
+    if uid_processes(uid):
+        from .launcher import live_processes_of
+
+        pid = os.fork()
+        if pid == 0:
+            code = 1
+            try:
+                os.setgroups([])
+                os.setresgid(uid, uid, uid)
+                os.setresuid(uid, uid, uid)
+                me, end = os.getpid(), time.monotonic() + 20
+                while time.monotonic() < end:
+                    try:
+                        os.kill(-1, signal.SIGKILL)
+                    except ProcessLookupError:
+                        code = 0
+                        break
+                    if not live_processes_of(uid, but=me):
+                        code = 0
+                        break
+                    time.sleep(0.002)
+            finally:
+                os._exit(code)
+        try:
+            os.waitpid(pid, 0)
+        except ChildProcessError:
+            pass
     return not uid_processes(uid)
 
 
