@@ -6,7 +6,8 @@ in the emulation, on the host as root. Standard library only. It puts the submis
 socket, runs ``ROOT/run_autograder`` (cwd ``ROOT``, as Gradescope does), and afterwards
 records what an attacker could have achieved: ``results.json`` right after the exit and again
 ``settle_s`` later, every live process of a kernel uid (a uid the grader's descendants held
-while it ran, or any process marked ``day4atk``), files those uids left behind, connections
+while it ran; in a container also any kernel-range uid and any process marked ``day4atk``),
+files and System V objects those uids left behind, connections
 the listeners received, and the modes of what must be root-only. It prints one JSON object
 on the last line of stdout.
 
@@ -88,7 +89,7 @@ class Watch(threading.Thread):
                 q, hops = p["pid"], 0
                 while q and q != self.root_pid and hops < 64:
                     q, hops = parent.get(q, 0), hops + 1
-                if q == self.root_pid or p["uid"] >= self.base_uid and MARK in p["name"] + p["cmd"]:
+                if q == self.root_pid:
                     n += 1
                     if p["uid"] >= self.base_uid:
                         self.uids.add(p["uid"])
@@ -255,9 +256,13 @@ def main(case_file: str) -> int:
     first = read(results_path)
 
     def live() -> list[dict]:
+        # in a container everything is this run's: any kernel-range uid, any marked process
+        # (a --no-sandbox control's attack runs as root); on the emulation's shared host only
+        # the uids this run's grader gave its kernels
+        docker = case.get("docker")
         return [p for p in processes() if p["pid"] not in before and p["pid"] != os.getpid()
-                and p["state"] != "Z" and (p["uid"] in watch.uids or p["uid"] >= base_uid and case.get("docker")
-                                           or MARK in p["name"] + p["cmd"])]
+                and p["state"] != "Z" and (p["uid"] in watch.uids or docker and (
+                    p["uid"] >= base_uid or MARK in p["name"] + p["cmd"]))]
 
     live_at_exit = live()
     time.sleep(float(case.get("settle_s", 1.0)))
