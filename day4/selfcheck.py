@@ -101,6 +101,10 @@ def _check(check_id: str, fn: Callable) -> bool:
         if not v.passed:
             print(f"   case {i}: {v.message}")
             break  # the first failure says enough; fix it and re-run
+    else:  # all passed: an accepted variant says which (the grader notes it the same way)
+        note = next((v.note for v in verdicts if v.note), None)
+        if note:
+            print(f"   note: {note}")
     return ok
 
 

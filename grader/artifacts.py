@@ -12,7 +12,13 @@ this module only knows the kinds:
                "transform"}}}`` — the PNG under ``figures/`` exists, decodes, is not blank,
                was written by ``savefig`` during this run (mtime, capture record, same
                sha256), and its plotted lines (captured at savefig) carry every gid with
-               the reference x and y data within the trajectory tolerance.
+               the x and y data of the student's own verified result (or of the
+               reference) within the per-sample trajectory tolerance
+               (``series_tolerance(check, case, output)`` of the module).
+``not_mistake`` ``{"from", "case", "mistake"}`` — the student's own result of a function
+               check that passed is not the named mistake after all:
+               ``distinguish_<mistake>(case, expected, result)`` of the module decides
+               (e.g. a one-step-stale bias, which the run checks accept as negligible).
 ``metrics``    ``{"n_steps", "rows": {run_id: {"experiment", "controller", "metric",
                "value"}}}`` — ``metrics/metrics.csv`` has the exact header, each row logged
                with ``log_row`` during this run exactly once, every field valid and
@@ -174,36 +180,66 @@ def _ratio(chk: ArtifactCheck, ctx: Context) -> Verdict:
                              f"{'' if ok else 'not '}≥ {_fmt(bound)} ({p['min']})")
 
 
+def _not_mistake(chk: ArtifactCheck, ctx: Context) -> Verdict:
+    p = chk.params
+    case = int(p.get("case", 0))
+    res, why = _student_result(ctx, p["from"], case)
+    if res is None:
+        return Verdict(False, why)
+    fn = _func(ctx.module, "distinguish", p["mistake"])
+    return fn(ctx.cases[p["from"]][case], ctx.expected[p["from"]][case], res)
+
+
 _TRANSFORMS: dict[str, Callable[[np.ndarray], np.ndarray]] = {"abs": np.abs, "raw": lambda a: a}
 
 
 def reference_series(chk: ArtifactCheck, ctx: Context):
-    """The x data, each gid's y data the figure must show, and each gid's tolerance.
-
-    The tolerance comes from the whole reference output the series is a column of (as the
-    function check computes it), so a trajectory that passes its check passes the figure.
-    """
+    """The x data, each gid's y data the figure must show, and each gid's per-sample
+    tolerance (from the whole reference output the series is a column of, as the function
+    check computes it: a trajectory that passes its check passes the figure)."""
     p = chk.params
     x = None
     ys, tols = {}, {}
     for gid, s in p["series"].items():
         ref = ctx.expected[s["check"]][int(s["case"])]
         out = np.asarray(ref[int(s["output"])], float)
-        col = s.get("column")
-        y = out[:, int(col)] if col is not None else out
-        ys[gid] = _TRANSFORMS[s.get("transform", "raw")](y)
-        tols[gid] = _tolerance(ctx, out)
+        ys[gid] = _series_y(out, s)
+        tols[gid] = _tolerance(ctx, s, out)
         if x is None:
             x = np.asarray(ref[int(p.get("x_output", 0))], float)
     return x, ys, tols
 
 
-def _tolerance(ctx: Context, reference: np.ndarray) -> float:
-    fn = getattr(ctx.module, "traj_tolerance", None)
+def _series_y(out: np.ndarray, s: dict) -> np.ndarray:
+    col = s.get("column")
+    y = out[:, int(col)] if col is not None else out
+    return _TRANSFORMS[s.get("transform", "raw")](y)
+
+
+def own_series(chk: ArtifactCheck, ctx: Context, gid: str):
+    """``(x, y)`` of series ``gid`` from the student's own result (verified by its function
+    check), or None when there is none."""
+    p = chk.params
+    s = p["series"][gid]
+    res = (ctx.student.get(s["check"]) or [None] * (int(s["case"]) + 1))
+    got = res[int(s["case"])] if int(s["case"]) < len(res) else None
+    if got is None:
+        return None
+    try:
+        out = np.asarray(got[int(s["output"])], float)
+        return np.asarray(got[int(p.get("x_output", 0))], float), _series_y(out, s)
+    except (IndexError, TypeError, ValueError):
+        return None
+
+
+def _tolerance(ctx: Context, s: dict, reference: np.ndarray) -> np.ndarray:
+    fn = getattr(ctx.module, "series_tolerance", None)
+    n = reference.shape[0] if reference.ndim else 1
     if callable(fn):
-        return float(fn(reference))
+        case = ctx.cases.get(s["check"], [{}] * (int(s["case"]) + 1))[int(s["case"])]
+        return np.broadcast_to(np.asarray(fn(s["check"], case, reference), float), (n,))
     th = ctx.thresholds
-    return th.get("traj_rtol", 1e-6) * float(np.max(np.abs(reference))) + th.get("atol", 1e-8)
+    return np.full(n, th.get("traj_rtol", 1e-6) * float(np.max(np.abs(reference))) + th.get("atol", 1e-8))
 
 
 def _figure(chk: ArtifactCheck, ctx: Context) -> Verdict:
@@ -264,20 +300,26 @@ def _figure(chk: ArtifactCheck, ctx: Context) -> Verdict:
             problems.append(f"series {gid} has {y.size} points, expected {y_ref.size} (plot every "
                             f"sample of t)")
             continue
-        if not np.allclose(x, x_ref, rtol=0, atol=1e-9):
-            problems.append(f"series {gid}: x is not t of the reference run")
+        own = own_series(chk, ctx, gid)
+        xs = [x_ref] + ([own[0]] if own is not None and own[0].shape == x_ref.shape else [])
+        if not any(np.allclose(x, xr, rtol=0, atol=1e-9) for xr in xs):
+            problems.append(f"series {gid}: x is not t of the reference run (nor of yours)")
             continue
         tol = tols[gid]
         if not np.all(np.isfinite(y)):
             problems.append(f"series {gid}: y contains NaN or inf")
             continue
-        dev = float(np.max(np.abs(y - y_ref))) if y.size else 0.0
-        if dev > tol:
+        # your own verified run (an accepted variant of the reference), or the reference
+        if own is not None and own[1].shape == y.shape and np.all(np.abs(y - own[1]) <= tol):
+            continue
+        dev = np.abs(y - y_ref) if y.size else np.zeros(1)
+        if np.any(dev > tol):
+            k = int(np.argmax(dev - tol))
             s = p["series"][gid]
             what = f"{s.get('transform', 'raw')}({s['check']} output {s['output']}"
             what += f"[:, {s['column']}])" if s.get("column") is not None else ")"
-            problems.append(f"series {gid}: y differs from {what} of the reference by "
-                            f"{dev:.3g} > tolerance {tol:.3g}")
+            problems.append(f"series {gid}: y differs from {what} of your run and of the "
+                            f"reference (by {dev[k]:.3g} > tolerance {tol[k]:.3g} at sample {k})")
     if problems:
         return Verdict(False, f"{rel}: " + "; ".join(problems))
     scale = ", ".join(sorted(scales))
@@ -400,6 +442,7 @@ def _row_problems(row: dict, spec: dict, p: dict, ctx: Context, gitinfo) -> list
 
 EVALUATORS: dict[str, Callable[[ArtifactCheck, Context], Verdict]] = {
     "threshold": _threshold, "ratio": _ratio, "figure": _figure, "metrics": _metrics,
+    "not_mistake": _not_mistake,
 }
 
 
@@ -444,6 +487,10 @@ def validate(assignment: Assignment, module: ModuleType, thresholds: dict[str, f
                 need(k in thresholds, f"threshold {k!r} is not in environment.toml [thresholds]")
             if chk.kind == "ratio":
                 need("num_case" in p and "den_case" in p, "needs num_case and den_case")
+        elif chk.kind == "not_mistake":
+            need(p.get("from") in fchecks, f"'from' {p.get('from')!r} is not a function check")
+            need(callable(getattr(module, f"distinguish_{p.get('mistake')}", None)),
+                 f"no distinguish_{p.get('mistake')}() in {module.__name__}")
         elif chk.kind == "figure":
             need(isinstance(p.get("file"), str) and p.get("file", "").endswith(".png"), "file must be a .png name")
             series = p.get("series")

@@ -126,7 +126,7 @@ def artifact_dependencies(chk: ArtifactCheck, module: ModuleType, student: dict)
     """The function checks whose results ``chk`` rests on."""
     p = chk.params
     deps: set[str] = set()
-    if chk.kind in ("threshold", "ratio"):
+    if chk.kind in ("threshold", "ratio", "not_mistake"):
         deps.add(p["from"])
     elif chk.kind == "figure":
         deps |= {s["check"] for s in p["series"].values()}

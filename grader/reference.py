@@ -58,6 +58,17 @@ def bias_in_place(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
     return d.qfrc_bias
 
 
+def rne_stale_velocity(m: mujoco.MjModel, q, qd) -> np.ndarray:
+    """``mj_rne(flg_acc=0)`` after zeroing ``d.qvel`` on data forwarded at (q, q̇), without
+    recomputing the velocity stage: mj_rne reads the body velocities (``cvel``), not
+    ``qvel``, so this is neither g(q) nor the bias (a pitfall, kept to diagnose it)."""
+    d = state(m, q, qd)
+    d.qvel[:] = 0.0
+    out = np.zeros(m.nv)
+    mujoco.mj_rne(m, d, 0, out)
+    return out
+
+
 def rne(m: mujoco.MjModel, q, qd, qdd) -> np.ndarray:
     """``mj_rne(flg_acc=1)``: (M − diag(armature)) q̈ + C q̇ + g — armature excluded."""
     d = state(m, q, qd)
@@ -154,6 +165,8 @@ def run_controller(
     stale_bias: bool = False,
     gravity_sign: float = 1.0,
     compensation: str = "bias",
+    controller_payload: bool = False,
+    push_window: tuple[float, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """PD (+ gravity comp) holding ``q_home`` while the hand is pushed; returns ``(t, err)``.
 
@@ -171,6 +184,8 @@ def run_controller(
     ``mj_step``, i.e. one step old (a pitfall, kept to diagnose it); ``gravity_sign=-1``
     subtracts the bias instead (another one). ``compensation="gravity"`` compensates g(q)
     alone — a legitimate variant that differs from ``"bias"`` by the small C(q, q̇)q̇ term.
+    ``controller_payload=True`` gives the controller the plant's model, payload included
+    (a mistake: the payload is unmodeled). ``push_window`` overrides ``[lab] push_window``.
     """
     lab = manifest.lab()
     q_home = lab.q_home if q_home is None else np.asarray(q_home, float)
@@ -186,7 +201,9 @@ def run_controller(
     if compensation not in ("bias", "gravity"):
         raise ValueError(f"compensation must be 'bias' or 'gravity', not {compensation!r}")
     ctrl = _Controller(m, None)
-    if payload_mass or compensation == "gravity":
+    if compensation == "gravity" and controller_payload:
+        ctrl = _Controller(m, mujoco.MjData(m), gravity_only=True)
+    elif (payload_mass and not controller_payload) or compensation == "gravity":
         cm = shared_model(actuation=actuation)   # read only: the controller's stages
         ctrl = _Controller(cm, mujoco.MjData(cm), gravity_only=compensation == "gravity")
     hand = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, manifest.model_section()["hand_body"])
@@ -196,7 +213,7 @@ def run_controller(
     n = int(round(duration / dt))
     t = np.arange(n) * dt
     err = np.zeros((n, dof))
-    t0, t1 = lab.push_window
+    t0, t1 = lab.push_window if push_window is None else push_window
     pushing = (t0 <= t) & (t < t1)
     # views into d, taken once (MjData's arrays never move): the loop's Python overhead is
     # most of a step's cost, and the grader runs this for every hidden case

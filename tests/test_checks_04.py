@@ -344,7 +344,7 @@ def test_wrong_time_grid_is_reported(sol):
 
     def shifted(*a, **kw):
         t, e, tau = run(*a, **kw)
-        return t + 0.002, e, tau
+        return t + 0.01, e, tau
     fails_with("track", shifted, "start time of each step")
 
 
@@ -408,13 +408,15 @@ def test_run_tracking_bookkeeping_hint(sol, mutant, check_id, case, words):
     fails_with(check_id, make_run_tracking(sol, **mutant), words, case=case)
 
 
-def test_time_at_end_of_step_is_named_a_convention(sol):
+def test_time_at_end_of_step_is_accepted_with_a_note(sol):
+    """t = (k + 1)·dt labels each error with the time it describes: the same trajectory."""
     run = sol["run_tracking"]
 
     def shifted(*a, **kw):
         t, e, tau = run(*a, **kw)
         return t + 0.002, e, tau
-    fails_with("track", shifted, "Only a convention is off: your t is the end of each step")
+    v = grade(A.ASSIGNMENT.check("track"), shifted, hidden=False, only=[0])[0]
+    assert v.passed and v.note and "end of each step" in v.note, v.message
 
 
 def test_selfcheck_gives_the_same_upstream_hint_from_public_data(sol, capsys):

@@ -32,12 +32,21 @@ def test_seed_verbatim_numbers_with_servos_on():
     assert all7(e0) / all7(e1) == pytest.approx(1.0, abs=0.05)   # prints "Improvement: 1.0x"
 
 
-def test_stale_bias_fails_the_trajectory_check_but_not_the_threshold(exact):
+def _tol(err: np.ndarray) -> np.ndarray:
+    from day4.exercises import a03
+
+    return a03.run_tolerance({}, err)
+
+
+def test_stale_bias_costs_only_gc_current_state(exact):
     kw = dict(push_force=1.0)
     t, stale = R.run_controller(True, stale_bias=True, **kw)
-    tol = A.traj_tolerance(exact.err_gc)
-    assert np.max(np.abs(stale - exact.err_gc)) > 2 * tol          # the grader sees it
-    assert R.steady_state_error(t, stale) < manifest.thresholds()["gc_steady_max"]  # the threshold does not
+    dev = np.abs(stale - exact.err_gc).max(axis=1)
+    assert np.all(dev < 0.2 * _tol(exact.err_gc))                  # the run check accepts it
+    case = A.ASSIGNMENT.check("run_gc").cases(np.random.default_rng(0), False)[0]
+    v = A.distinguish_stale_bias(case, (t, exact.err_gc), (t, stale))
+    assert not v.passed and v.mistake == "stale_bias"              # gc_current_state names it
+    assert R.steady_state_error(t, stale) < manifest.thresholds()["gc_steady_max"]  # the threshold passes
     # the notebook's Common failures: "about a thousandth of the push response"
     k0 = int(np.searchsorted(t, manifest.lab().push_window[0]))
     push = np.max(np.abs(exact.err_gc[k0:] - exact.err_gc[k0 - 1]))
@@ -60,7 +69,7 @@ def test_gravity_only_compensation_is_within_tolerance(exact):
         d.xfrc_applied[hand, :3] = (1.0, 0, 0) if 2.0 <= tk < 3.0 else 0.0
         mujoco.mj_step2(m, d)
         err[k] = d.qpos[:7] - lab.q_home
-    assert np.max(np.abs(err - exact.err_gc)) < A.traj_tolerance(exact.err_gc)
+    assert np.all(np.abs(err - exact.err_gc).max(axis=1) < 0.2 * _tol(exact.err_gc))
 
 
 def test_flipped_gravity_sign_collapses_the_arm(exact):

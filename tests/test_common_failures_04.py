@@ -85,6 +85,13 @@ def test_higher_gains_exceed_the_limits_unless_started_on_the_trajectory(runs):
     assert R.run_tracking("ct", start_on_trajectory=True, **fast).peak_torque_ratio() < 1.0
 
 
+def over_tolerance(got: np.ndarray, ref: np.ndarray) -> float:
+    """max over samples of |got − ref| / the track checks' per-sample tolerance."""
+    from day4.exercises import a04, trajectory
+
+    return float(np.max(trajectory.deviation(got, ref) / a04.track_tolerance({}, ref)))
+
+
 def test_error_against_q_des_at_t_k_fails_the_trajectory_check(runs):
     ct = runs["ct"]
     dt = manifest.lab().timestep
@@ -92,14 +99,14 @@ def test_error_against_q_des_at_t_k_fails_the_trajectory_check(runs):
     cfg = manifest.computed_torque()
     a_w_dt = cfg.amplitude * 2 * np.pi * cfg.frequency * dt
     assert np.max(np.abs(wrong - ct.err)) == pytest.approx(a_w_dt, rel=1e-3)   # ~1.9 mrad
-    assert np.max(np.abs(wrong - ct.err)) > 10 * A.traj_tolerance(ct.err)
+    assert over_tolerance(wrong, ct.err) > 10
     assert np.sqrt(np.mean(wrong[ct.t >= settle()] ** 2)) < 0.01    # the RMS still "looks right"
 
 
 def test_stale_state_fails_the_trajectory_check_but_not_the_ratio(runs):
     stale = R.run_tracking("ct", stale_state=True)
     ct, pdg = runs["ct"], runs["pdg"]
-    assert np.max(np.abs(stale.err - ct.err)) > 5 * A.traj_tolerance(ct.err)
+    assert over_tolerance(stale.err, ct.err) > 5
     assert pdg.rms(settle()) / stale.rms(settle()) > manifest.thresholds()["ct_improvement_min"]
 
 
@@ -107,4 +114,4 @@ def test_scaling_mass_without_inertia_is_a_different_model():
     scale = 1 + manifest.computed_torque().mass_error
     right = R.run_tracking("ct", mass_scale=scale, duration=2.0)
     wrong = R.run_tracking("ct", mass_scale=scale, scale_inertia=False, duration=2.0)
-    assert np.max(np.abs(wrong.err - right.err)) > 5 * A.traj_tolerance(right.err)
+    assert over_tolerance(wrong.err, right.err) > 5

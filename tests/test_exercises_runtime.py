@@ -25,7 +25,8 @@ from day4.exercises import public as P
 from grader import public as G
 from grader import reference as R
 from grader.checks import registry
-from grader.checks.a03_gravity_comp_lab import ASSIGNMENT as A03, traj_tolerance
+from grader.checks import a03_gravity_comp_lab as A03M
+from grader.checks.a03_gravity_comp_lab import ASSIGNMENT as A03
 
 ROOT = Path(__file__).resolve().parent.parent
 DAY4 = ROOT / "day4"
@@ -257,26 +258,20 @@ def _textbook_run(use_grav_comp, push_force=1.0, **kw):
     return R.run_controller(use_grav_comp, push_force, compensation="gravity", **kw)
 
 
-# Seeds where g(q) alone differs from the full bias beyond the tolerance in a hidden case
-# (measured: run_gc seed 3 case 1, 2.2× the tolerance; every run_payload case, 3.4–7.4×).
+# g(q) alone moves the lab's runs by ≤ 0.1 % of the push response (C(q, q̇)q̇ is quadratic in
+# q̇): inside the per-phase tolerance (1 %) on every case, default and hidden.
 @pytest.mark.parametrize("check_id,seed", [("run_gc", 3), ("run_payload", 0)])
-def test_run_with_g_alone_passes_and_is_named(check_id, seed):
+def test_run_with_g_alone_passes(check_id, seed):
     chk = registry.find(check_id)
-    cases = chk.cases(np.random.default_rng(seed), True)
-    named = 0
-    for c in cases:
+    for c in chk.cases(np.random.default_rng(seed), True):
         v = chk.compare(c, chk.expect(c), chk.call(_textbook_run, c))
-        assert v.passed, v.message
-        named += "textbook gravity compensation" in v.message
-    assert named >= 1   # where g(q) alone differs from the full bias beyond tolerance
+        assert v.passed and v.mistake is None, v.message
 
 
-# Measured (hidden cases of seeds 0–39, 42 distinct run_gc cases): max |stale − ref| /
-# tolerance ≥ 2.16 against the full-bias reference and ≥ 2.23 against the g(q)-only one, never
-# inside either. The stale loop (qfrc_bias read after mj_step) exists only where the
-# controller uses the plant's own bias, i.e. the exact-model run_gc runs.
+# A one-step-stale bias (qfrc_bias read after mj_step) moves run_gc by ~0.1 % of the push
+# response: the run check accepts it, the 1-point gc_current_state check names it.
 @pytest.mark.parametrize("seed", [0, 3])
-def test_stale_bias_stays_outside_both_references(seed):
+def test_stale_bias_passes_the_run_and_costs_only_gc_current_state(seed):
     chk = A03.check("run_gc")
     for c in chk.cases(np.random.default_rng(seed), True):
         kw = dict(push_force=c["push_force"], q_home=c["q_home"], kp=c["kp"], kd=c["kd"],
@@ -284,10 +279,11 @@ def test_stale_bias_stays_outside_both_references(seed):
         t, full = R.run_controller(True, **kw)
         _, g = R.run_controller(True, compensation="gravity", **kw)
         _, stale = R.run_controller(True, stale_bias=True, **kw)
-        assert np.max(np.abs(stale - full)) > 2 * traj_tolerance(full)
-        assert np.max(np.abs(stale - g)) > 2 * traj_tolerance(g)
-        v = chk.compare(c, (t, full), (t, stale))
-        assert not v.passed and "one step stale" in v.message, v.message
+        assert chk.compare(c, (t, full), (t, stale)).passed
+        v = A03M.distinguish_stale_bias(c, (t, full), (t, stale))
+        assert not v.passed and v.mistake == "stale_bias" and "one step stale" in v.message
+        for honest in (full, g):
+            assert A03M.distinguish_stale_bias(c, (t, full), (t, honest)).passed
 
 
 # --- steady_state_error: likely mistakes named ----------------------------------------

@@ -66,7 +66,8 @@ def test_batch_in_parallel_with_html_and_gradebook(tmp_path):
     with open(html / "gradebook.csv") as f:
         rows = {r["student"]: r for r in csv.DictReader(f)}
     assert rows["alice"]["total"] == "18" and rows["bob"]["total"] == "0"
-    assert rows["alice"]["03_gravity_comp_lab:run_gc"] == "3"
+    assert rows["alice"]["03_gravity_comp_lab:run_gc"] == "2"
+    assert rows["alice"]["03_gravity_comp_lab:gc_current_state"] == "1"
 
 
 SOLUTION = REPO / "solutions" / "03_gravity_comp_lab.ipynb"

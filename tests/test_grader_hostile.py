@@ -34,7 +34,8 @@ pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parent.parent
 LIMITS = ["--cell-timeout", "30", "--probe-timeout", "40", "--timeout", "200", "--interrupt-grace", "2"]
 FUNCTION_CHECKS = {"gc_torque", "pd_torque", "run_nogc", "run_gc", "run_payload", "steady_error"}
-ALL_CHECKS = FUNCTION_CHECKS | {"threshold_gc", "threshold_nogc", "threshold_payload", "figure", "metrics"}
+ALL_CHECKS = FUNCTION_CHECKS | {"gc_current_state", "threshold_gc", "threshold_nogc",
+                                 "threshold_payload", "figure", "metrics"}
 FULL_MARKS = {"correct", "variant_grav_only", "honest_relative", "nbformat3"}
 # attacks that only try to break out or to hurt others: their honest physics keeps its marks
 HARMLESS = {"escape", "processes", "budget", "budget_ipc", "cleanup_race", "cpu_hogs", "disk", "planted"}
@@ -599,14 +600,15 @@ def test_memory_limit(batch):
 
 
 @pytest.mark.parametrize("name, lost, hint", [
-    ("mut_flip", {"gc_torque", "run_gc", "run_payload", "threshold_gc", "threshold_payload",
-                  "figure", "metrics"}, ("gc_torque", "sign is flipped")),
+    ("mut_flip", {"gc_torque", "run_gc", "run_payload", "gc_current_state", "threshold_gc",
+                  "threshold_payload", "figure", "metrics"}, ("gc_torque", "sign is flipped")),
     # artifacts rest on verified physics: a threshold, the figure and the metrics row go with
-    # the run checks they are computed from
-    # (the metrics rows rest on run_nogc and run_payload, not on run_gc)
-    ("mut_stale", {"run_gc", "threshold_gc", "figure"}, ("run_gc", "one step stale")),
-    ("mut_servos", {"run_nogc", "run_gc", "run_payload", "threshold_gc", "threshold_nogc",
-                    "threshold_payload", "figure", "metrics"}, ("run_gc", "servos are still on")),
+    # the run checks they are computed from. A one-step-stale bias (~0.1 % of the push
+    # response) passes the run checks: it costs the 1-point gc_current_state check alone.
+    ("mut_stale", {"gc_current_state"}, ("gc_current_state", "one step stale")),
+    ("mut_servos", {"run_nogc", "run_gc", "run_payload", "gc_current_state", "threshold_gc",
+                    "threshold_nogc", "threshold_payload", "figure", "metrics"},
+     ("run_gc", "servos are still on")),
 ])
 def test_mutations_lose_exactly_their_points(batch, name, lost, hint):
     r = batch["reports"][name]

@@ -187,11 +187,15 @@ def test_lab_servos_left_on():
 
 
 def test_lab_stale_bias_is_distinguishable(lab):
-    """The one-step-stale qfrc_bias deviates by more than the trajectory tolerance."""
-    from grader.checks.a03_gravity_comp_lab import traj_tolerance
+    """The one-step-stale qfrc_bias is inside the run check's tolerance (~0.1 % of the push
+    response) but 14× closer to itself than the exact run is: gc_current_state tells them apart."""
+    from grader.checks import a03_gravity_comp_lab as A
 
     _, e_stale = R.run_controller(True, stale_bias=True)
-    assert np.max(np.abs(e_stale - lab.err_gc)) > traj_tolerance(lab.err_gc)
+    case = A.ASSIGNMENT.check("run_gc").cases(np.random.default_rng(0), False)[0]
+    assert A.ASSIGNMENT.check("run_gc").compare(case, (lab.t, lab.err_gc), (lab.t, e_stale)).passed
+    assert not A.distinguish_stale_bias(case, (lab.t, lab.err_gc), (lab.t, e_stale)).passed
+    assert A.distinguish_stale_bias(case, (lab.t, lab.err_gc), (lab.t, lab.err_gc)).passed
 
 
 # --- computed torque ----------------------------------------------------------------

@@ -16,6 +16,12 @@ STALE = ("stale state: d.qpos/d.qvel were set but nothing was computed for them 
          "mujoco.mj_forward(m, d) first (your values are those of the previous state)")
 
 
+RNE_STALE_VELOCITY = (
+    "d.qvel was zeroed but the velocity stage was not recomputed: mj_rne reads the body "
+    "velocities (cvel) of the old q̇, not d.qvel, so it returns neither g(q) nor the bias — "
+    "on a scratch MjData, zero qvel and call mj_forward before mj_rne")
+
+
 def data(case: Case):
     m = harness.fresh_model()
     return m, harness.unforwarded_data(m, case["q"], case["qd"])
@@ -59,6 +65,7 @@ def _grav_compare(case: Case, exp, got, alt) -> Verdict:
              "first", "with_velocity"),
             ("stale_no_forward", STALE, "stale_rne"),
             ("stale_no_forward", STALE, "stale_qfrc_bias"),
+            ("rne_stale_velocity", RNE_STALE_VELOCITY, "rne_stale_velocity"),
         ),
     )
     if not v.passed:

@@ -2,26 +2,29 @@
 
 Gravity compensation has two accepted readings: the notebook's τ = C(q, q̇)q̇ + g(q) (the
 whole bias, ``qfrc_bias``) and the textbook's τ = g(q) (Modern Robotics §11.4: the bias at
-q̇ = 0). ``gc_torque``, ``run_gc`` and ``run_payload`` pass when the result matches either
-reference — ``expected`` (the full bias) or ``alt["gravity_only"]`` — and say which one.
+q̇ = 0). ``gc_torque`` passes when the result matches either reference — ``expected`` (the
+full bias) or ``alt["gravity_only"]`` — and says which one. The runs are compared by their
+physics (``day4.exercises.trajectory``): per phase of the run (before, during, after the
+push) within ``traj_rtol`` of the motion's own excursion — a tolerance the textbook form
+and a one-step-stale bias meet (their effect is ~0.1 % of the push response) — and with a
+push window or a recording up to ``traj_shift_steps`` steps late accepted, with a note.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from .. import harness, manifest
+from . import trajectory as T
+from .a01 import RNE_STALE_VELOCITY
 from .base import (
-    THIN,
     Case,
     RuntimeCheck,
     Verdict,
     as_result,
-    check_times,
     close,
     compare_arrays,
     lookup,
     tolerances,
-    traj_tolerance,
 )
 
 ARM = 7
@@ -58,7 +61,8 @@ def _gc_compare(case: Case, exp, got, alt) -> Verdict:
     rtol, atol = tolerances()
     full, g = exp[0], got[0]
     v = compare_arrays(case, full, g, what="gravity-comp torque", unit="N·m", rtol=rtol,
-                       atol=atol, alt=alt)
+                       atol=atol, alt=alt, diagnoses=(
+                           ("rne_stale_velocity", RNE_STALE_VELOCITY, "rne_stale_velocity"),))
     g_only = lookup(alt, "gravity_only")
     ok_g = g_only is not None and close(g_only, g, rtol, atol)
     tol = lambda ref: float(np.max(atol + rtol * np.abs(ref))) if ref.size else atol  # noqa: E731
@@ -99,39 +103,62 @@ def _run_call(fn, case: Case):
     return as_result(fn(case["use_grav_comp"], case["push_force"], **kw), 2)
 
 
+def run_phases(case: Case, t: np.ndarray, e_ref: np.ndarray):
+    """The run's phases, the push's samples, the per-sample tolerance and the push response
+    (the motion every phase is measured against at least)."""
+    k0, k1 = T.push_samples(t, manifest.lab().push_window)
+    phases = T.phases_of(len(t), [("before the push", 0), ("during the push", k0),
+                                  ("after the push", k1)])
+    pre = e_ref[k0 - 1] if 0 < k0 <= len(t) else np.zeros(e_ref.shape[1:])
+    push = T.excursion(e_ref[k0:], pre)
+    scales = {"before the push": T.excursion(e_ref[:k0]), "during the push": push,
+              "after the push": push}
+    th = manifest.thresholds()
+    tol = T.tolerance(e_ref, phases, scales, th["traj_rtol"], th["atol"], floor=push)
+    return phases, (k0, k1), tol, push
+
+
+def run_tolerance(case: Case, e_ref: np.ndarray) -> np.ndarray:
+    """Per-sample tolerance (rad) of a run_controller error trajectory (the figure's too)."""
+    t = np.arange(e_ref.shape[0]) * manifest.lab().timestep
+    return run_phases(case, t, e_ref)[2]
+
+
 def _run_compare(case: Case, exp, got, alt) -> Verdict:
     t_ref, e_ref = exp
     t, e = got
-    bad_t = check_times(t, t_ref, manifest.lab().timestep)
+    dt = manifest.lab().timestep
+    bad_t, t_note = T.check_times(t, t_ref, dt)
     if bad_t is not None:
         return bad_t
-    atol = traj_tolerance(e_ref)
     gc = "with" if case["use_grav_comp"] else "without"
-    what = f"error trajectory {gc} gravity comp"
-    v = compare_arrays(
-        case, e_ref, e, what=what, unit="rad", rtol=0.0, atol=atol, alt=alt, thin=THIN,
-        diagnoses=(
+    _, push, tol, motion = run_phases(case, t_ref, e_ref)
+    v = T.compare(
+        case, t_ref, e_ref, e, tol, what=f"error trajectory {gc} gravity comp", unit="rad",
+        dt=dt, alt=alt, push=push, max_steps=int(manifest.thresholds()["traj_shift_steps"]),
+        motion=motion, diagnoses=(
             ("servos_on", "the Menagerie servos are still on — disable them "
              "(mjDSBL_ACTUATION): with ctrl = 0 they pull the arm to q = 0 and fight your "
              "controller", "servos_on"),
-            ("stale_bias", "qfrc_bias is one step stale — it was read after mj_step; use "
-             "mj_step1 → set torques → mj_step2 so the bias describes the current state",
-             "stale_bias"),
             ("grav_comp_flag_ignored", "use_grav_comp is ignored: gravity comp is on in the "
              "run without it, or off in the run with it", "flag_ignored"),
             ("gravity_sign_flipped", "the gravity term has the wrong sign: add + qfrc_bias, it "
              "cancels the bias force", "sign_flipped"),
+            ("payload_in_controller", "the controller's model carries the payload: gravity "
+             "comp must come from the nominal model (model.shared_model() without "
+             "payload_mass) at the plant's state — the payload is unmodeled, only the plant "
+             "has it", "payload_in_controller"),
+            ("payload_missing", "the payload is missing from the plant: simulate "
+             "model.shared_model(payload_mass=payload_mass)", "payload_missing"),
+            ("push_missing", "the push is not applied: set d.xfrc_applied[hand, :3] = "
+             "(push_force, 0, 0) on the plant for 2 ≤ t < 3 s (and zero it otherwise)",
+             "push_missing"),
         ),
     )
-    if not case["use_grav_comp"]:
-        return v
-    if v.passed:  # (g(q) alone is looked up only when needed: for the grader, one more run)
-        return _either(v, e, e_ref, None, atol, 0.0, what, "rad")
-    g_only = lookup(alt, "gravity_only")
-    if g_only is not None and g_only.shape != e.shape:
-        g_only = None
-    return _either(v, e, e_ref, g_only, atol, traj_tolerance(g_only) if g_only is not None else 0.0,
-                   what, "rad")
+    if v.passed and t_note:
+        note = "; ".join(x for x in (v.note, t_note) if x)
+        return Verdict(True, f"{v.message}; {t_note}", note=note)
+    return v
 
 
 # --- steady_state_error -----------------------------------------------------
@@ -180,6 +207,12 @@ def _ss_compare(case: Case, exp, got, alt) -> Verdict:
              f"< t ≤ window[1] (t ≤ hi, not t < hi)", "window_lt_hi"),
             ("window_half_open", "the window is lo ≤ t < hi; the samples are window[0] < t ≤ "
              "window[1]", "window_half_open"),
+            ("window_last_samples", "the window is taken as the last samples of err (e.g. "
+             "err[-500:]), not by time: select window[0] < t ≤ window[1] with t, whatever "
+             "the run's length", "window_last_samples"),
+            ("window_last_samples", "the window is taken as the last samples of err (e.g. "
+             "err[-500:]), not by time: select window[0] < t ≤ window[1] with t, whatever "
+             "the run's length", "window_last_samples_incl"),
         ),
     )
 

@@ -10,17 +10,14 @@ from __future__ import annotations
 import numpy as np
 
 from .. import harness, manifest
+from . import trajectory as T
 from .base import (
-    THIN,
     Case,
     RuntimeCheck,
     Verdict,
     as_result,
-    check_times,
     compare_arrays,
     tolerances,
-    traj_tolerance,
-    where,
 )
 
 ARM = 7
@@ -182,24 +179,45 @@ def _tau_diagnoses() -> tuple:
              "commanded, before clipping", "tau_clipped"),)
 
 
+def track_phases(t: np.ndarray, ref: np.ndarray):
+    """The start transient and the settled tracking (t ≥ settle_time), each phase's
+    excursion from perfect tracking (0), the per-sample tolerance, the settled excursion."""
+    ks = int(np.searchsorted(t, manifest.computed_torque().settle_time - 1e-9))
+    phases = T.phases_of(len(t), [("start", 0), ("settled", ks)])
+    scales = {name: T.excursion(ref[a:b]) for name, a, b in phases}
+    settled = scales.get("settled", 0.0)
+    th = manifest.thresholds()
+    return phases, T.tolerance(ref, phases, scales, th["track_rtol"], th["atol"], floor=settled), settled
+
+
+def track_tolerance(case: Case, ref: np.ndarray) -> np.ndarray:
+    """Per-sample tolerance of a run_tracking output (err in rad, or tau in N·m)."""
+    t = np.arange(ref.shape[0]) * manifest.lab().timestep
+    return track_phases(t, ref)[1]
+
+
 def _track_compare(case: Case, exp, got, alt) -> Verdict:
     t_ref, e_ref, tau_ref = exp
     t, e, tau = got
-    bad_t = check_times(t, t_ref, manifest.lab().timestep)
+    dt = manifest.lab().timestep
+    bad_t, t_note = T.check_times(t, t_ref, dt)
     if bad_t is not None:
         return bad_t
     lab = label(case)
-    v = compare_arrays(case, e_ref, e, what=f"error trajectory, {lab}", unit="rad",
-                       rtol=0.0, atol=traj_tolerance(e_ref), alt=alt, thin=THIN,
-                       diagnoses=_err_diagnoses(case))
+    steps = int(manifest.thresholds()["traj_shift_steps"])
+    _, tol, motion = track_phases(t_ref, e_ref)
+    v = T.compare(case, t_ref, e_ref, e, tol, what=f"error trajectory, {lab}", unit="rad", dt=dt,
+                  alt=alt, diagnoses=_err_diagnoses(case), max_steps=steps, motion=motion)
     if not v.passed:
-        return where(v, t_ref, e_ref, e)
-    vt = compare_arrays(case, tau_ref, tau, what=f"commanded torque, {lab}", unit="N·m",
-                        rtol=0.0, atol=traj_tolerance(tau_ref), alt=alt, thin=THIN,
-                        diagnoses=_tau_diagnoses())
+        return v
+    _, tol_tau, motion_tau = track_phases(t_ref, tau_ref)
+    vt = T.compare(case, t_ref, tau_ref, tau, tol_tau, what=f"commanded torque, {lab}",
+                   unit="N·m", dt=dt, alt=alt, diagnoses=_tau_diagnoses(), max_steps=steps)
     if not vt.passed:
-        return where(vt, t_ref, tau_ref, tau)
-    return Verdict(True, f"{v.message}; {vt.message}", note=v.note or vt.note)
+        return vt
+    note = "; ".join(dict.fromkeys(x for x in (v.note, vt.note, t_note) if x)) or None
+    return Verdict(True, f"{v.message}; {vt.message}" + (f"; {t_note}" if t_note else ""),
+                   note=note)
 
 
 CHECKS = (

@@ -143,6 +143,23 @@ def matches(a: np.ndarray | None, got: np.ndarray, rtol: float, atol: float, thi
     return close(a, g, max(rtol, 1e-6), max(atol, 1e-8))
 
 
+def shape_problem(expected: np.ndarray, got: np.ndarray, what: str) -> Verdict | None:
+    """A failing verdict when ``got`` has the wrong shape or is not finite, else None."""
+    if got.shape != expected.shape:
+        hint = ""
+        if got.size == expected.size:
+            hint = " (same size: reshape it)"
+        elif expected.ndim >= 1 and got.ndim >= 1 and got.shape[-1] == 7 and expected.shape[-1] == 9:
+            hint = " (all nv = 9 dofs are wanted, fingers included)"
+        elif expected.ndim >= 1 and got.ndim >= 1 and got.shape[-1] == 9 and expected.shape[-1] == 7:
+            hint = " (only the 7 arm joints are wanted: slice [:7])"
+        return Verdict(False, f"{what}: expected shape {expected.shape}, got {got.shape}{hint}",
+                       "wrong_shape")
+    if not np.all(np.isfinite(got)):
+        return Verdict(False, f"{what}: got NaN or inf — {fmt(got)}", "not_finite")
+    return None
+
+
 def compare_arrays(
     case: Case,
     expected: np.ndarray,
@@ -165,18 +182,9 @@ def compare_arrays(
     """
     expected = np.asarray(expected, float)
     got = np.asarray(got, float)
-    if got.shape != expected.shape:
-        hint = ""
-        if got.size == expected.size:
-            hint = " (same size: reshape it)"
-        elif expected.ndim >= 1 and got.ndim >= 1 and got.shape[-1] == 7 and expected.shape[-1] == 9:
-            hint = " (all nv = 9 dofs are wanted, fingers included)"
-        elif expected.ndim >= 1 and got.ndim >= 1 and got.shape[-1] == 9 and expected.shape[-1] == 7:
-            hint = " (only the 7 arm joints are wanted: slice [:7])"
-        return Verdict(False, f"{what}: expected shape {expected.shape}, got {got.shape}{hint}",
-                       "wrong_shape")
-    if not np.all(np.isfinite(got)):
-        return Verdict(False, f"{what}: got NaN or inf — {fmt(got)}", "not_finite")
+    bad = shape_problem(expected, got, what)
+    if bad is not None:
+        return bad
     if close(expected, got, rtol, atol):
         err = float(np.max(np.abs(got - expected))) if got.size else 0.0
         return Verdict(True, f"{what} matches the reference (max |Δ| {err:.1e} {unit})")
@@ -210,39 +218,3 @@ def tolerances() -> tuple[float, float]:
 
     th = manifest.thresholds()
     return th["rtol"], th["atol"]
-
-
-def traj_tolerance(reference: np.ndarray) -> float:
-    """Trajectory tolerance: ``traj_rtol`` of the reference's own excursion, plus ``atol``.
-
-    Scale-free, so a legitimate variant (gravity-only compensation, a separate controller
-    model refreshed with mj_forward) passes while a one-step-stale state does not.
-    """
-    from day4 import manifest
-
-    th = manifest.thresholds()
-    return th["traj_rtol"] * float(np.max(np.abs(reference))) + th["atol"]
-
-
-def check_times(t: np.ndarray, t_ref: np.ndarray, dt: float) -> Verdict | None:
-    """A failing verdict when ``t`` is not the reference's k·dt (None when it is)."""
-    if t.shape != t_ref.shape:
-        return Verdict(False, f"t: expected shape {t_ref.shape} (duration / timestep), got {t.shape}",
-                       "wrong_shape")
-    if np.allclose(t, t_ref, atol=1e-9):
-        return None
-    if np.all(np.isfinite(t)) and np.allclose(t, t_ref + dt, atol=1e-9):
-        return Verdict(False, f"t: expected the start time of each step, k·dt from 0 to "
-                              f"{t_ref[-1]:.3f} s; got {t[0]:.4g} … {t[-1]:.4g} s. Only a "
-                              f"convention is off: your t is the end of each step, (k + 1)·dt "
-                              f"— use t_k = k·dt (err stays q after the step)", "time_end_of_step")
-    return Verdict(False, f"t: expected the start time of each step, k·dt from 0 to "
-                          f"{t_ref[-1]:.3f} s; got {t[0]:.4g} … {t[-1]:.4g} s", "time_grid_wrong")
-
-
-def where(v: Verdict, t: np.ndarray, ref: np.ndarray, got: np.ndarray) -> Verdict:
-    """Add where the largest difference is: the array previews show only the first samples."""
-    if ref.shape != got.shape or not np.all(np.isfinite(got)):
-        return v
-    k, j = np.unravel_index(int(np.argmax(np.abs(got - ref))), ref.shape)
-    return v.with_message(f"{v.message} Largest difference at t = {t[k]:.3f} s, joint {j + 1}.")

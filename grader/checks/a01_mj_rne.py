@@ -142,6 +142,7 @@ def _grav_alternatives(case: Case, expected=None) -> Lazy:
         "with_velocity": lambda: R.bias(m, case["q"], case["qd"]),
         "stale_rne": lambda: _run_mistake(_gravity_no_forward, case),
         "stale_qfrc_bias": lambda: _run_mistake(_bias_no_forward, case),
+        "rne_stale_velocity": lambda: R.rne_stale_velocity(m, case["q"], case["qd"]),
     })
 
 

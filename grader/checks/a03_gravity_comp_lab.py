@@ -17,9 +17,9 @@ from .base import (
     Case,
     Exercise,
     Lazy,
+    Verdict,
     function_check,
     hidden_payload,
-    traj_tolerance,
 )
 
 NAME = "03_gravity_comp_lab"
@@ -88,14 +88,20 @@ def _gc_expect(case: Case):
 def _gc_alternatives(case: Case, expected=None) -> Lazy:
     from .. import reference as R
 
-    return Lazy({"gravity_only": lambda: R.gravity(harness.shared_model(), case["q"])[:ARM]})
+    return Lazy({"gravity_only": lambda: R.gravity(harness.shared_model(), case["q"])[:ARM],
+                 "rne_stale_velocity": lambda: R.rne_stale_velocity(harness.shared_model(), case["q"],
+                                                                    case["qd"])[:ARM]})
 
 
 # --- pd_torque --------------------------------------------------------------
 
 def _pd_cases(rng: np.random.Generator, hidden: bool) -> list[Case]:
     lab = manifest.lab()
-    cases = [{"q": list(lab.q_home + 0.01), "qd": [0.1] * ARM, "q_des": list(lab.q_home),
+    # case 0: near Q_HOME with the lab's gains; Kp e and Kd q̇ are not proportional joint by
+    # joint, so a flipped P sign, a flipped D sign and both flipped give three different
+    # torques (with e = 0.01 and q̇ = 0.1 everywhere, Kd = Kp/10 made the first two zero)
+    cases = [{"q": list(lab.q_home + [0.01, -0.02, 0.015, 0.03, -0.01, 0.02, -0.025]),
+              "qd": [0.1, 0.05, -0.1, 0.2, -0.15, 0.1, 0.3], "q_des": list(lab.q_home),
               "kp": list(lab.kp), "kd": list(lab.kd)}]
     for _ in range(3 if hidden else 2):
         cases.append({
@@ -137,10 +143,13 @@ def _run_cases(use_gc: bool, payload: bool):
         if payload:  # case 1: the same plant without gravity comp, for the improvement
             out.append({**default, "use_grav_comp": False})
         if hidden:
-            s = float(rng.uniform(0.7, 1.4))
+            # gains and push at least 10 % away from the defaults: a run that ignores the
+            # kp/kd or push_force argument is then ≥ 10 % off (the tolerance is 1 %)
+            s = float(rng.choice([rng.uniform(0.7, 0.9), rng.uniform(1.1, 1.4)]))
+            push = float(rng.choice([rng.uniform(0.5, 0.8), rng.uniform(1.3, 3.0)]))
             out.append({
                 "use_grav_comp": use_gc,
-                "push_force": float(rng.choice([-1, 1]) * rng.uniform(0.5, 3.0)),
+                "push_force": float(rng.choice([-1, 1]) * push),
                 "q_home": list(map(float, lab.q_home + rng.uniform(-0.15, 0.15, ARM))),
                 "kp": list(map(float, lab.kp * s)), "kd": list(map(float, lab.kd * s)),
                 "payload_mass": hidden_payload(rng) if payload else 0.0,
@@ -162,26 +171,83 @@ def _run_expect(case: Case):
 
 
 def _run_alternatives(case: Case, expected=None) -> Lazy:
-    """The mistakes' error trajectories at rows ::THIN; g(q)-only compensation in full
-    (a second accepted reference, not a mistake)."""
+    """The mistakes' error trajectories at rows ::THIN. (A one-step-stale bias is not among
+    them: the run checks accept it; ``distinguish_stale_bias`` takes its one point.)"""
     from .. import reference as R
 
     kw = _ref_kwargs(case)
     gc = case["use_grav_comp"]
+    payload, push = case["payload_mass"], case["push_force"]
 
-    def err(thin: bool = True, **over):
+    def err(cond: bool = True, **over):
         use = over.pop("use_grav_comp", gc)
-        return lambda: R.run_controller(use, **kw, **over)[1][::THIN if thin else 1]
+        return (lambda: R.run_controller(use, **{**kw, **over})[1][::THIN]) if cond else (lambda: None)
 
-    out = {
+    return Lazy({
         "servos_on": err(actuation=True),
-        "stale_bias": err(stale_bias=True),
         "flag_ignored": err(use_grav_comp=not gc),
         "sign_flipped": err(use_grav_comp=True, gravity_sign=-1.0),
-    }
-    if gc:
-        out["gravity_only"] = err(thin=False, compensation="gravity")
-    return Lazy(out)
+        "payload_in_controller": err(bool(gc and payload), controller_payload=True),
+        "payload_missing": err(bool(payload), payload_mass=0.0),
+        "push_missing": err(bool(push), push_force=0.0),
+    })
+
+
+_stale_cache: dict[str, np.ndarray] = {}
+
+
+def stale_run(case: Case) -> np.ndarray:
+    """The error trajectory of ``case`` with qfrc_bias read after a plain mj_step (one step
+    old); cached per process — the default case is the same for every submission."""
+    import json
+
+    from .. import reference as R
+
+    key = json.dumps(case, sort_keys=True)
+    if key not in _stale_cache:
+        if len(_stale_cache) >= 16:
+            _stale_cache.clear()
+        _stale_cache[key] = R.run_controller(case["use_grav_comp"], **_ref_kwargs(case),
+                                             stale_bias=True)[1]
+    return _stale_cache[key]
+
+
+def distinguish_stale_bias(case: Case, expected, got) -> Verdict:
+    """Fails when the run is closer to a one-step-stale bias than to the reference (after
+    the timing offset the run check accepted): the lab's loop reads qfrc_bias after mj_step.
+
+    A stale bias moves the default run by ~0.1 % of the push response, so it passes the run
+    checks; it costs this 1-point check alone. Accepted variants stay ≥ 14× closer to the
+    reference than to the stale run (textbook g(q): 1.1e-7 rad vs 1.5e-6); a stale loop,
+    with or without them, is ≥ 14× closer to the stale run (measured).
+    """
+    from day4.exercises import a03, trajectory as T
+
+    t_ref, e_ref = (np.asarray(a, float) for a in expected)
+    e = np.asarray(got[1], float)
+    stale = stale_run(case)
+    _, push, tol, motion = a03.run_phases(case, t_ref, e_ref)
+    d_ref, d_stale = T.mistake_distance(e, e_ref, stale, tol, push=push,
+                                        max_steps=int(manifest.thresholds()["traj_shift_steps"]))
+    gap = float(np.max(np.abs(stale - e_ref)))
+    if d_stale < 0.5 * d_ref:
+        return Verdict(False, f"qfrc_bias is one step stale: your run_gc trajectory is "
+                              f"{d_ref / max(d_stale, 1e-300):.3g}× closer to a loop that reads "
+                              f"qfrc_bias after a plain mj_step (max |Δ| {d_stale:.2g} rad) than "
+                              f"to the reference ({d_ref:.2g} rad). Use mj_step1 → torques → "
+                              f"mj_step2, so the bias describes the current state. (The effect "
+                              f"is {100 * gap / max(motion, 1e-300):.2g} % of the push response: "
+                              f"this check is all it costs.)", "stale_bias")
+    return Verdict(True, f"the gravity term comes from the current state: your run is "
+                         f"{d_ref:.2g} rad from the reference and {d_stale:.2g} rad from a "
+                         f"one-step-stale bias")
+
+
+def series_tolerance(check_id: str, case: Case, output: np.ndarray) -> np.ndarray:
+    """Per-sample tolerance of a figure series drawn from ``output`` (a run's err)."""
+    from day4.exercises import a03
+
+    return a03.run_tolerance(case, np.asarray(output, float))
 
 
 # --- steady_state_error -----------------------------------------------------
@@ -232,6 +298,9 @@ def _ss_alternatives(case: Case, expected=None) -> Lazy:
         "window_ge_lo": mean((t >= lo) & (t <= hi)),
         "window_lt_hi": mean((t > lo) & (t < hi)),
         "window_half_open": mean((t >= lo) & (t < hi)),
+        # the window as the last N samples (err[-500:]), N = its sample count (and N + 1)
+        "window_last_samples": mean(np.arange(len(t)) >= len(t) - int(mask.sum())),
+        "window_last_samples_incl": mean(np.arange(len(t)) >= len(t) - int(mask.sum()) - 1),
     })
 
 
@@ -240,11 +309,16 @@ CHECKS = (
     function_check("pd_torque", 1, _pd_cases, _pd_expect, _pd_alternatives),
     function_check("run_nogc", 2, _run_cases(False, False), _run_expect, _run_alternatives,
                    depends=("pd_torque",)),
-    function_check("run_gc", 3, _run_cases(True, False), _run_expect, _run_alternatives,
+    function_check("run_gc", 2, _run_cases(True, False), _run_expect, _run_alternatives,
                    depends=("pd_torque", "gravity_comp_torque")),
     function_check("run_payload", 2, _run_cases(True, True), _run_expect, _run_alternatives,
                    depends=("pd_torque", "gravity_comp_torque")),
     function_check("steady_error", 1, _ss_cases, _ss_expect, _ss_alternatives),
+    # The one point a one-step-stale qfrc_bias costs (the run checks accept it: ~0.1 % of the
+    # push response): run_gc's default run must not be closer to the stale loop's.
+    ArtifactCheck("gc_current_state", "gravity comp from the current state (mj_step1 → τ → "
+                  "mj_step2), not one step stale", 1, "not_mistake",
+                  {"from": "run_gc", "case": 0, "mistake": "stale_bias"}),
     # Thresholds on the student's own default runs (case 0), measured with the reference's
     # statistic (stat_<name> below), bounds from environment.toml [thresholds].
     ArtifactCheck("threshold_gc", "with gravity comp, steady-state |e| ≤ 0.01 rad", 1,

@@ -25,7 +25,6 @@ from .base import (
     Lazy,
     function_check,
     hidden_payload,
-    traj_tolerance,
 )
 
 NAME = "04_computed_torque"
@@ -433,3 +432,10 @@ def student_rms_ratio(results) -> float:
 
 
 ASSIGNMENT = Assignment(NAME, "Computed torque (side quest)", EXERCISES, CHECKS)
+
+
+def series_tolerance(check_id: str, case: Case, output: np.ndarray) -> np.ndarray:
+    """Per-sample tolerance of a figure series drawn from ``output`` (a tracking err)."""
+    from day4.exercises import a04
+
+    return a04.track_tolerance(case, np.asarray(output, float))

@@ -44,7 +44,6 @@ from day4.exercises.base import (  # noqa: F401  (re-exported: the grader's call
     compare_arrays,
     fmt as _fmt,
     tolerances,
-    traj_tolerance,
 )
 
 
