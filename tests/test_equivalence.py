@@ -37,7 +37,7 @@ def namespace() -> dict:
     ns = {"mujoco": mujoco, "np": np, "model": model, "manifest": manifest, "LAB": LAB,
           "CT": CT, "Q_HOME": LAB.q_home, "KP": LAB.kp, "KD": LAB.kd,
           "TORQUE_LIMIT": CT.torque_limit}
-    for name in ("03_gravity_comp_lab", "04_computed_torque"):
+    for name in ("01_mj_rne", "02_mass_matrix", "03_gravity_comp_lab", "04_computed_torque"):
         nb = nbformat.read(ROOT / "solutions" / f"{name}.ipynb", as_version=4)
         for c in nb.cells:   # the exercises, and the helper the side quest gives (PD + G)
             if c.cell_type == "code" and ("exercise" in c.metadata.get("tags", [])
@@ -77,6 +77,8 @@ FUNCTION_VARIANTS = [
     ("rne_bias", "bias_forces"), ("gravity", "gravity_forces"),
     ("inverse_dynamics", "inverse_dynamics"), ("mass_matrix", "mass_matrix"),
     ("mass_matrix_rne", "mass_matrix_from_rne"), ("kinetic_energy", "kinetic_energy"),
+    ("potential", "potential_energy"), ("gravity_from_V", "gravity_from_potential"),
+    ("coriolis_matrix", "coriolis_matrix"), ("task_inertia", "task_space_inertia"),
     ("gc_torque", "gravity_comp_torque"), ("gc_torque", "gravity_comp_torque/textbook"),
     ("pd_torque", "pd_torque"), ("steady_error", "steady_state_error"),
     ("ct_desired", "desired_trajectory"), ("ct_torque", "computed_torque"),
