@@ -190,8 +190,9 @@ def plot_tracking_error(
         ax.annotate("1e-12 rad floor: |e| at or below it (machine precision)", (t[0], FLOOR),
                     xytext=(2, 4), textcoords="offset points", fontsize=7.5, color="0.3")
         if am is not None:
-            for pred, style, what in ((sag_pred, NO_GC, "−K_p⁻¹ g(q)"),
-                                      (payload_pred, PAYLOAD, "−K_p⁻¹ J_pᵀ m g")):
+            # mathtext for the subscripts (plain text would show "K_p" with its underscore)
+            for pred, style, what in ((sag_pred, NO_GC, r"$-K_p^{-1}\,g(q)$"),
+                                      (payload_pred, PAYLOAD, r"$-K_p^{-1}\,J_p^{\top}\,m\,g$")):
                 if pred is not None:
                     lp = am.axhline(1e3 * float(np.asarray(pred)[j]), color=style["color"], ls="--",
                                     lw=1.2, label=f"predicted {what}")

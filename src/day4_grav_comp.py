@@ -416,8 +416,8 @@ predictions.reveal("push_dx", my_prediction_push_dx, push_dx)
 # compensation, exact compensation and the unmodeled payload, the predictions (−K_p⁻¹ g, −K_p⁻¹ J_pᵀ Δm g) dashed.
 # Right: the push, as the change from each run's pre-push value.
 
-title = (f"PD alone sags {1e3 * a:.3g} mrad; gravity comp holds the pose "
-         f"({pm} kg payload: {payload_improvement:.3g}× less error)")
+title = (f"PD alone sags {1e3 * a:.3g} mrad (mean |e|, joints 2 and 4, t ∈ (4, 5] s); "
+         f"gravity comp holds the pose ({pm} kg payload: {payload_improvement:.3g}× less error)")
 fig_path = outputs.figure_path("day4_tracking_error.png")
 fig = plots.plot_tracking_error(t, err_no_gc, err_gc, err_payload=perr_gc, sag_pred=sag_pred,
                                 payload_pred=payload_pred, push_window=LAB.push_window,

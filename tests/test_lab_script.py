@@ -107,10 +107,16 @@ def test_the_results_lead_with_the_sag_not_the_transient_ratio(run):
 
 
 def test_the_figure_title_leads_with_the_sag_and_the_payload_ratio():
+    """The title's numbers are the run's (format fields, no literal), and it says what the
+    sag number is: the mean |e| of joints 2 and 4 over the last second, as the console does."""
     text = (ROOT / "src" / "day4_grav_comp.py").read_text()
     title = text[text.index("title = ("): text.index("fig_path = ")]
-    assert title.split('f"', 1)[1].startswith("PD alone sags {1e3 * a"), title
-    assert "payload_improvement" in title and "{improvement" not in title, title
+    assert title.split('f"', 1)[1].startswith("PD alone sags {1e3 * a:"), title
+    assert "} mrad (mean |e|, joints 2 and 4, t ∈ (4, 5] s)" in title, title
+    assert "{payload_improvement:" in title and "{improvement" not in title, title
+    # every other digit is a label (joints 2 and 4, the window), none a result
+    literal = re.sub(r"\{[^}]*\}", "", title.split("=", 1)[1])
+    assert re.findall(r"\d+(?:\.\d+)?", literal) == ["2", "4", "4", "5"], literal
 
 
 def test_payload_residual_matches_the_hand_prediction(run):

@@ -176,6 +176,39 @@ def test_lab_figure_keeps_the_four_graded_series_with_extra_lines(extras):
         assert {"j2_payload_mrad", "j4_nogc_pred", "j2_payload_pred"} <= set(gids)
 
 
+def test_the_lab_figure_legends_show_no_literal_underscore():
+    """A subscript written as plain text ("K_p") shows its underscore: every legend entry
+    with one must be mathtext ($K_p^{-1}$), and that mathtext must parse."""
+    import re
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from matplotlib.mathtext import MathTextParser
+
+    from day4 import plots
+
+    t = np.arange(600) * 0.002
+    e = np.full((600, 7), 0.01)
+    fig = plots.plot_tracking_error(t, e, e, err_payload=e, sag_pred=np.full(7, -0.1),
+                                    payload_pred=np.full(7, -0.005), push_window=(0.4, 0.8))
+    try:
+        texts = [tx.get_text() for ax in fig.axes if ax.get_legend()
+                 for tx in ax.get_legend().get_texts()]
+    finally:
+        plt.close(fig)
+    preds = [s for s in texts if s.startswith("predicted ")]
+    assert len(preds) == 2, texts
+    parser = MathTextParser("agg")
+    for s in texts:
+        assert "_" not in re.sub(r"\$[^$]*\$", "", s), s       # outside mathtext
+        for math in re.findall(r"\$[^$]*\$", s):
+            parser.parse(math, dpi=72)                          # raises on a bad expression
+    assert all("K_p^{-1}" in s for s in preds), preds
+
+
 def test_computed_torque_figure_keeps_its_graded_series_with_extra_panels():
     import matplotlib
 
@@ -220,7 +253,8 @@ def test_one_tight_layout_pass_lays_the_course_figures_out_as_the_default_two(wh
     rng = np.random.default_rng(2)
     t = np.arange(2500) * 0.002
     e = [rng.normal(0, s, (2500, 7)) for s in (0.1, 1e-3, 5e-3)]
-    title = "PD alone sags 86.8 mrad; gravity comp holds the pose (0.5 kg payload: 16.2× less error)"
+    title = ("PD alone sags 86.8 mrad (mean |e|, joints 2 and 4, t ∈ (4, 5] s); gravity comp "
+             "holds the pose (0.25 kg payload: 16.2× less error)")   # the lab's title
 
     def layout(engine) -> dict:
         monkeypatch.setattr(plots, "TightLayoutEngine", engine)
