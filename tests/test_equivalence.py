@@ -81,6 +81,7 @@ FUNCTION_VARIANTS = [
     ("coriolis_matrix", "coriolis_matrix"), ("task_inertia", "task_space_inertia"),
     ("gc_torque", "gravity_comp_torque"), ("gc_torque", "gravity_comp_torque/textbook"),
     ("pd_torque", "pd_torque"), ("steady_error", "steady_state_error"),
+    ("payload_estimate", "estimate_payload"),
     ("ct_desired", "desired_trajectory"), ("ct_torque", "computed_torque"),
 ]
 
