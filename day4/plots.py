@@ -155,7 +155,7 @@ def plot_tracking_error(
     labelled 1e-12 floor) until the push.
     Middle column (when ``err_payload`` is given): the signed error in mrad on a linear axis —
     no comp, exact comp, comp with the unmodeled payload — with the hand predictions dashed:
-    ``sag_pred`` = −K_p⁻¹ g(q_home) and ``payload_pred`` = −K_p⁻¹ J_pᵀ m g (rad, (7,) each).
+    ``sag_pred`` = −K_p⁻¹ g(q_home) and ``payload_pred`` = −K_p⁻¹ J_pᵀ Δm g (rad, (7,) each).
     Right column: the push itself, as the change from each run's pre-push value in mrad
     (the 1 N push is ~1 mrad, invisible next to the sag on any shared axis).
     Series gids: ``j2_nogc``, ``j2_gc``, ``j4_nogc``, ``j4_gc`` (the log-axis lines, |e| in
@@ -192,7 +192,7 @@ def plot_tracking_error(
         if am is not None:
             # mathtext for the subscripts (plain text would show "K_p" with its underscore)
             for pred, style, what in ((sag_pred, NO_GC, r"$-K_p^{-1}\,g(q)$"),
-                                      (payload_pred, PAYLOAD, r"$-K_p^{-1}\,J_p^{\top}\,m\,g$")):
+                                      (payload_pred, PAYLOAD, r"$-K_p^{-1}\,J_p^{\top}\,\Delta m\,g$")):
                 if pred is not None:
                     lp = am.axhline(1e3 * float(np.asarray(pred)[j]), color=style["color"], ls="--",
                                     lw=1.2, label=f"predicted {what}")
