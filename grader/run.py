@@ -52,6 +52,7 @@ from day4 import probe as _probe
 
 from . import evidence as ev
 from .sandbox import box as sandbox_box
+from .sandbox import launcher as sandbox_launcher
 from .sandbox import policy, warm_client
 
 KERNEL_ARGS = ["--HistoryManager.enabled=False", "--InteractiveShell.colors=nocolor"]
@@ -380,7 +381,7 @@ class _Runner:
             # the relay is standard library only: run its file without site (-S), one per kernel
             return [sys.executable, "-I", "-S", str(Path(warm_client.__file__)), str(warm), str(cfg),
                     "--", *args]
-        return [sys.executable, "-I", "-m", "grader.sandbox.launcher", str(cfg), "--", *kernel]
+        return sandbox_launcher.command(str(cfg), kernel)
 
     async def start(self, first_override: bool = False) -> None:
         first = self.attempt == 0 or first_override

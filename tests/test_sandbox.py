@@ -1,6 +1,6 @@
 """The grading sandbox itself, attacked from inside by code that has read its source.
 
-One launch of ``python -I -m grader.sandbox.launcher CONFIG -- python -I -c ATTACK`` (a
+One launch of the launcher's command around ``python -I -c ATTACK`` (a
 config from :func:`grader.sandbox.policy.write_config` on a temporary ``Layout``) runs every
 attack below inside the sandbox and prints what happened as JSON; each test asserts one
 property. Every test first asserts that the sandbox was the real one — the launcher's status
@@ -241,8 +241,7 @@ def attack(tmp_path_factory):
     before = {p: _digest(p) for p in (REPO / "day4", )}
     t0 = time.perf_counter()
     try:
-        proc = subprocess.run([sys.executable, "-I", "-m", "grader.sandbox.launcher", str(cfg), "--",
-                               sys.executable, "-I", "-c", ATTACK, json.dumps(info)],
+        proc = subprocess.run(launcher.command(str(cfg), [sys.executable, "-I", "-c", ATTACK, json.dumps(info)]),
                               capture_output=True, text=True, timeout=120, cwd=str(layout.launch))
         wall = time.perf_counter() - t0
         # the orphan must be gone once the launcher has exited
@@ -435,8 +434,7 @@ def test_strict_launcher_refuses_a_failed_step(tmp_path):
     data["chown"] = []
     data["ro"].append(str(tmp_path / "does-not-exist"))
     cfg.write_text(json.dumps(data))
-    proc = subprocess.run([sys.executable, "-I", "-m", "grader.sandbox.launcher", str(cfg), "--",
-                           sys.executable, "-I", "-c", "print('KERNEL RAN')"],
+    proc = subprocess.run(launcher.command(str(cfg), [sys.executable, "-I", "-c", "print('KERNEL RAN')"]),
                           capture_output=True, text=True, timeout=60, cwd=str(layout.launch))
     assert proc.returncode == launcher.EXIT_SANDBOX_FAILED
     assert "KERNEL RAN" not in proc.stdout
@@ -509,9 +507,8 @@ print("RESULT " + json.dumps(r))
     from fixtures import traversable
 
     cmd, extra = traversable.wrap(["setpriv", "--reuid", str(nobody), "--regid", str(nobody),
-                                   "--clear-groups", sys.executable, "-I", "-m",
-                                   "grader.sandbox.launcher", str(cfg), "--", sys.executable, "-I",
-                                   "-c", code])
+                                   "--clear-groups",
+                                   *launcher.command(str(cfg), [sys.executable, "-I", "-c", code])])
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=str(layout.launch),
                           env={**os.environ, **extra})
     status = policy.read_status(layout.launch / "status-0.jsonl")

@@ -33,6 +33,7 @@ def self_test(tier: str = "full") -> tuple[bool, str]:
     from pathlib import Path
 
     from . import policy
+    from .launcher import command
 
     layout = policy.Layout(Path(tempfile.mkdtemp(prefix="day4-sandbox-test-")))
     try:
@@ -52,9 +53,8 @@ def self_test(tier: str = "full") -> tuple[bool, str]:
         cfg_data["kernel_log"] = "inherit"   # its own no-op: its error, if any, is the reason
         cfg.write_text(json.dumps(cfg_data))
         try:
-            p = subprocess.run([sys.executable, "-I", "-m", "grader.sandbox.launcher", str(cfg), "--",
-                                sys.executable, "-I", "-c", "pass"], capture_output=True, timeout=60,
-                               cwd=str(layout.launch))
+            p = subprocess.run(command(str(cfg), [sys.executable, "-I", "-c", "pass"]),
+                               capture_output=True, timeout=60, cwd=str(layout.launch))
         except (OSError, subprocess.SubprocessError) as exc:
             return False, f"the sandbox launcher could not run ({exc})"
         status = policy.read_status(layout.launch / "status-0.jsonl")

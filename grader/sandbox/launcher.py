@@ -1,9 +1,10 @@
 """The grading kernel's launcher: builds a world for the kernel, then takes away every power
 to change it. Standard library and ctypes only (it runs before anything else).
 
-``python -m grader.sandbox.launcher CONFIG.json -- python -m day4.kernel_boot ...`` is the
-kernel command the grader gives jupyter_client. :func:`enter` does the work in-process, so a
-warm parent that has already imported everything can fork and call it in the child:
+``python -I -S -c BOOT CONFIG.json -- python -m day4.kernel_boot ...`` (:func:`command`; BOOT
+imports this module and calls :func:`main`) is the kernel command the grader gives
+jupyter_client. :func:`enter` does the work in-process, so a warm parent that has already
+imported everything can fork and call it in the child:
 
 1. **launcher** (the process jupyter_client started; trusted): closes every inherited file
    descriptor, enters new mount, PID, network, IPC and UTS namespaces (plus a user namespace
@@ -30,11 +31,9 @@ silently downgrades.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import errno
 import json
 import os
-import platform
 import resource  # imported now: a kernel uid may not be able to read the interpreter's files
 import select
 import signal
@@ -63,7 +62,19 @@ EXIT_SANDBOX_FAILED = 70
 KERNEL_UID_BASE = 2_000_000      # root launches: the kernel's uid is BASE + slot (owns nothing)
 KERNEL_UID_SLOTS = 1_000_000_000 # drawn at random: two graders on one machine never share one
 
-_libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+
+def _load(soname: str, name: str) -> ctypes.CDLL:
+    """``soname`` directly (no ``ctypes.util``: it imports subprocess and runs ldconfig, ~15 ms
+    a launch); ``ctypes.util.find_library(name)`` only where that soname is missing."""
+    try:
+        return ctypes.CDLL(soname, use_errno=True)
+    except OSError:
+        import ctypes.util as cutil
+
+        return ctypes.CDLL(cutil.find_library(name) or None, use_errno=True)
+
+
+_libc = _load("libc.so.6", "c")
 _libc.mount.argtypes = (ctypes.c_char_p, ctypes.c_char_p, ctypes.c_char_p, ctypes.c_ulong,
                         ctypes.c_char_p)
 _libc.umount2.argtypes = (ctypes.c_char_p, ctypes.c_int)
@@ -93,9 +104,9 @@ def mount(src: str | None, dst: str, flags: int, fstype: str | None = None,
 
 
 def _syscall(name: str, *args) -> int:
-    nr = _SYSCALLS.get(platform.machine(), {}).get(name)
+    nr = _SYSCALLS.get(os.uname().machine, {}).get(name)
     if nr is None:
-        raise SandboxError(f"{name}: unsupported architecture {platform.machine()}")
+        raise SandboxError(f"{name}: unsupported architecture {os.uname().machine}")
     return _libc.syscall(nr, *args)
 
 
@@ -663,16 +674,7 @@ def _init_loop(cfg: dict, status: Status, kernel: int) -> int:
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)
     _kill_quietly(-1, signal.SIGKILL)    # PID 1: every other process of the namespace
-    while True:
-        try:
-            pid, st = os.wait()
-        except ChildProcessError:
-            break
-        except InterruptedError:
-            continue
-        if pid == kernel:
-            code = _exit_code(st)
-    return code
+    return _reap_all(kernel, code)
 
 
 def _is_socket(path: str) -> bool:
@@ -869,16 +871,21 @@ def _container_wait(kernel: int, watch: int | None, uid: int) -> int:
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)
     kill_uid(uid)
+    return _reap_all(kernel, code)
+
+
+def _reap_all(kernel: int, code: int) -> int:
+    """Wait for every child until none is left; the kernel's exit status if it is among them
+    (else ``code``, the status already known)."""
     while True:
         try:
             pid, st = os.wait()
         except ChildProcessError:
-            break
+            return code
         except InterruptedError:
             continue
         if pid == kernel:
             code = _exit_code(st)
-    return code
 
 
 def live_processes_of(uid: int, but: int = 0) -> list[int]:
@@ -941,6 +948,18 @@ def kill_uid(uid: int, timeout: float = 20.0) -> bool:
             continue
         if pid == killer:
             return _exit_code(st) == 0
+
+
+_BOOT = "import sys; sys.path.insert(0, {root!r}); from grader.sandbox.launcher import main; main(sys.argv[1:])"
+
+
+def command(cfg_path: str, program: list[str]) -> list[str]:
+    """The launcher's command line around ``program``: isolated (``-I``: nothing in the caller's
+    cwd or environment may shadow it), without site-packages (``-S``: the launcher needs the
+    standard library only; site and its ``.pth`` files cost ~20 ms a kernel), this package
+    imported from its own root (compiled: ``__pycache__``, as ``-m`` would)."""
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    return [sys.executable, "-I", "-S", "-c", _BOOT.format(root=root), cfg_path, "--", *program]
 
 
 def main(argv: list[str]) -> None:

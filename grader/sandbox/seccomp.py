@@ -10,9 +10,7 @@ Jupyter's IPC transport; the network namespace has no interface anyway).
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import errno
-import socket
 
 SCMP_ACT_ALLOW = 0x7FFF0000
 SCMP_CMP_NE, SCMP_CMP_EQ, SCMP_CMP_MASKED_EQ = 1, 4, 7
@@ -34,6 +32,8 @@ DENY = (
     "syslog", "vhangup", "settimeofday", "clock_settime", "clock_adjtime", "adjtimex",
     "nfsservctl", "personality", "uselib", "fanotify_init",
 )
+# AF_INET, AF_INET6, AF_PACKET, AF_VSOCK (linux/socket.h; literal: `socket` costs the launcher 3 ms)
+INET_FAMILIES = (2, 10, 17, 40)
 NAMESPACE_FLAGS = (0x00020000, 0x02000000, 0x04000000, 0x08000000, 0x10000000, 0x20000000,
                    0x40000000, 0x00000080)  # NEWNS, CGROUP, UTS, IPC, USER, PID, NET, TIME
 
@@ -44,8 +44,12 @@ class _ArgCmp(ctypes.Structure):
 
 
 def _lib():
-    name = ctypes.util.find_library("seccomp") or "libseccomp.so.2"
-    lib = ctypes.CDLL(name, use_errno=True)
+    try:   # the soname first: ctypes.util runs ldconfig (~10 ms a kernel)
+        lib = ctypes.CDLL("libseccomp.so.2", use_errno=True)
+    except OSError:
+        import ctypes.util as cutil
+
+        lib = ctypes.CDLL(cutil.find_library("seccomp") or "libseccomp.so.2", use_errno=True)
     lib.seccomp_init.restype = ctypes.c_void_p
     lib.seccomp_init.argtypes = (ctypes.c_uint32,)
     lib.seccomp_syscall_resolve_name.argtypes = (ctypes.c_char_p,)
@@ -86,8 +90,7 @@ def install(extra: tuple[str, ...] = ()) -> str:
         for flag in NAMESPACE_FLAGS:   # clone(flags, ...) that would make a namespace
             rule(eperm, "clone", _ArgCmp(0, SCMP_CMP_MASKED_EQ, flag, flag))
         # (AF_NETLINK stays: zmq's interface lookup needs it; the namespace has no interface)
-        for family in (socket.AF_INET, socket.AF_INET6, getattr(socket, "AF_PACKET", 17),
-                       getattr(socket, "AF_VSOCK", 40)):
+        for family in INET_FAMILIES:
             rule(SCMP_ACT_ERRNO(errno.EACCES), "socket", _ArgCmp(0, SCMP_CMP_EQ, family, 0))
         # TIOCSTI would push input into a terminal the kernel may share with the grader
         rule(eperm, "ioctl", _ArgCmp(1, SCMP_CMP_EQ, 0x5412, 0))
