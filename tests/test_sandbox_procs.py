@@ -108,3 +108,33 @@ def test_signal_if_signals_only_what_is_still_ours():
             p.wait()
     assert not procs.signal_if(p.pid, signal.SIGKILL, lambda pid: True)   # gone: nothing sent
     assert procs.status_uid(os.getpid()) == os.getuid()
+
+
+def test_a_polled_folder_is_counted_by_descriptor_never_through_a_link(tmp_path):
+    from grader.sandbox import box
+
+    area = tmp_path / "area"
+    (area / "sub").mkdir(parents=True)
+    (area / "sub" / "data").write_bytes(b"x" * 300_000)
+    big = tmp_path / "outside.bin"
+    big.write_bytes(b"y" * 3_000_000)
+    (area / "link").symlink_to(big)                 # a link to a big file is one entry, 0 bytes
+    (area / "dirlink").symlink_to(tmp_path, target_is_directory=True)
+    total, seen = box._tree_bytes(area)
+    assert seen == 4 and 300_000 <= total < 1_000_000
+    fd = os.open(tmp_path, os.O_RDONLY | os.O_DIRECTORY)
+    try:                                            # relative to a folder's descriptor, as polled
+        assert box._tree_bytes("area", dir_fd=fd) == (total, seen)
+    finally:
+        os.close(fd)
+    for i in range(30):
+        (area / f"f{i}").touch()
+    assert box._tree_bytes(area, stop_after=10)[1] > 10    # stops soon after the bound
+
+
+def test_the_seccomp_filters_socket_families_are_linuxs():
+    import socket
+
+    from grader.sandbox import seccomp
+
+    assert seccomp.INET_FAMILIES == (socket.AF_INET, socket.AF_INET6, socket.AF_PACKET, socket.AF_VSOCK)

@@ -34,6 +34,7 @@ Tiers: ``full`` (namespaces), ``container`` (no namespaces, root: a fresh uid), 
 from __future__ import annotations
 
 import os
+import select
 import shutil
 import signal
 import stat
@@ -123,6 +124,7 @@ class Sandbox:
     limits_hit: list[dict] = field(default_factory=list)
     cgroup: cg.Cgroup = field(default_factory=cg.Cgroup)
     _closed: bool = False
+    _dead_through: int = -1   # len(starts) when an end last found none of their processes left
 
     def __post_init__(self) -> None:
         if self.tier not in TIERS:
@@ -273,16 +275,9 @@ class Sandbox:
         the kernel of Linux bounds the area itself (full: a tmpfs)."""
         if self.tier == "full":
             return None
-        total, seen = 0, 0
-        for _root, dirs, files, dfd in os.fwalk(self.layout.area, follow_symlinks=False):
-            for name in files + dirs:
-                seen += 1
-                try:
-                    total += os.stat(name, dir_fd=dfd, follow_symlinks=False).st_blocks * 512
-                except OSError:
-                    pass
-            if seen > MAX_AREA_ENTRIES:
-                return 1 << 62
+        total, seen = _tree_bytes(self.layout.area)
+        if seen > MAX_AREA_ENTRIES:
+            return 1 << 62
         for pid in self.pids():
             try:
                 fds = os.listdir(f"/proc/{pid}/fd")
@@ -321,15 +316,10 @@ class Sandbox:
                         continue
                     total, seen = total + st.st_blocks * 512, seen + 1
                     if stat.S_ISDIR(st.st_mode):
-                        for _root, dirs, files, dfd in os.fwalk(name, dir_fd=fd, follow_symlinks=False):
-                            for n in files + dirs:
-                                seen += 1
-                                try:
-                                    total += os.stat(n, dir_fd=dfd, follow_symlinks=False).st_blocks * 512
-                                except OSError:
-                                    pass
-                            if seen > MAX_AREA_ENTRIES:
-                                return 1 << 62
+                        more, n = _tree_bytes(name, dir_fd=fd, stop_after=MAX_AREA_ENTRIES - seen)
+                        total, seen = total + more, seen + n
+                    if seen > MAX_AREA_ENTRIES:
+                        return 1 << 62
             finally:
                 os.close(fd)
         return total
@@ -456,17 +446,25 @@ class Sandbox:
             self.usage()    # the kernel's last accounts, before it is gone
             self._tell_launcher_to_end(st)
         deadline, rounds = time.monotonic() + grace, 0
-        while rounds < 3:
-            if st.ended is None:
-                ended = [e for e in policy.read_events(st.status) if e.get("event") == "ended"]
-                st.ended = ended[-1] if ended else None
-            if not self._start_alive(st):
-                break
-            if time.monotonic() > deadline:
-                self._kill_everything(st)
-                deadline, rounds = time.monotonic() + 5.0, rounds + 1
-            time.sleep(0.005)
-        self._kill_everything(st)     # normally nothing: make sure, by the kernel's accounts
+        exited = _pidfd(st.launcher_pid)   # wakes the wait below the moment the launcher exits
+        try:
+            while rounds < 3:
+                if st.ended is None:
+                    ended = [e for e in policy.read_events(st.status) if e.get("event") == "ended"]
+                    st.ended = ended[-1] if ended else None
+                if not self._start_alive(st):
+                    break
+                if time.monotonic() > deadline:
+                    self._kill_everything(st)
+                    deadline, rounds = time.monotonic() + 5.0, rounds + 1
+                if select.select([exited] if exited is not None else [], [], [], 0.005)[0]:
+                    os.close(exited)   # it has exited: plain 5 ms waits from now on
+                    exited = None
+        finally:
+            if exited is not None:
+                os.close(exited)
+        if self._kill_everything(st):  # normally nothing: make sure, by the kernel's accounts
+            self._dead_through = len(self.starts)
         end = st.ended or {}
         if end.get("area_full"):
             self.hit("disk", f"the work area ({self.area_mb} MB, {self.area_inodes} entries) was full")
@@ -505,27 +503,33 @@ class Sandbox:
             return True
         return self.tier == "container" and bool(uid_processes(self.layout.uid))
 
-    def _kill_everything(self, st: Start) -> None:
-        """SIGKILL whatever is left, by the strongest handle the tier has, until none is."""
+    def _kill_everything(self, st: Start) -> bool:
+        """SIGKILL whatever is left, by the strongest handle the tier has, until none is. True
+        when none of the sandbox's processes is left, by that handle's accounts."""
+        none_left = True
         if self.cgroup.dirs:
             self.cgroup.kill_all()
+            none_left = not self.cgroup.pids()
         if st.init_pid and self._pid_alive(st.init_pid):
             try:
                 os.kill(int(st.init_pid), signal.SIGKILL)   # the PID namespace dies with it
             except OSError:
                 pass
+            none_left = False
         if self.tier == "container":
-            kill_uid(self.layout.uid)
+            none_left = kill_uid(self.layout.uid) and none_left
         if st.launcher_pid and self._pid_alive(st.launcher_pid):
             try:
                 os.kill(int(st.launcher_pid), signal.SIGKILL)
             except OSError:
                 pass
+            none_left = False
+        return none_left and not (st.kernel_pid and self._pid_alive(st.kernel_pid))
 
     def ended(self) -> bool:
         """True when no process of the sandbox is alive (the precondition of touching files)."""
-        if self.tier == "none":
-            return True
+        if self.tier == "none" or self._dead_through == len(self.starts):
+            return True   # (the end of the last start found none left: none can come back)
         if self.cgroup.dirs and self.cgroup.pids():
             return False
         if self.tier == "container" and uid_processes(self.layout.uid):
@@ -692,6 +696,29 @@ def remove_owned(folder: str, uid: int) -> int:
     return n
 
 
+def _pidfd(pid) -> int | None:
+    try:
+        return os.pidfd_open(int(pid)) if pid else None
+    except (AttributeError, OSError, ValueError, TypeError):
+        return None
+
+
+def _tree_bytes(top, *, dir_fd: int | None = None, stop_after: int = MAX_AREA_ENTRIES) -> tuple[int, int]:
+    """``(bytes allocated, entries)`` below ``top``, walked by descriptor (``os.fwalk``, never
+    through a symlink); stops once more than ``stop_after`` entries were seen."""
+    total, seen = 0, 0
+    for _root, dirs, files, dfd in os.fwalk(top, dir_fd=dir_fd, follow_symlinks=False):
+        for name in files + dirs:
+            seen += 1
+            try:
+                total += os.stat(name, dir_fd=dfd, follow_symlinks=False).st_blocks * 512
+            except OSError:
+                pass
+        if seen > stop_after:
+            break
+    return total, seen
+
+
 def uid_processes(uid: int) -> list[int]:
     """Live (not zombie) processes whose real uid is ``uid``."""
     from .launcher import live_processes_of
@@ -731,8 +758,10 @@ def kill_uid(uid: int) -> bool:
     left), from the grader (root): a helper process with that uid, which never signals itself
     — the interpreter run afresh when the uid can reach it, else a forked child of this process
     that only makes system calls. True when none is left."""
-    if os.geteuid() != 0 or not uid_processes(uid):
-        return not uid_processes(uid)
+    if not uid_processes(uid):
+        return True        # one scan (~25 µs a process): none left, none can appear — only root
+    if os.geteuid() != 0:  # gives a process this uid, and its launcher has ended
+        return False
     try:
         subprocess.run([sys.executable, "-I", "-S", "-c", KILL_UID], user=uid, group=uid,
                        extra_groups=[], timeout=30, stdin=subprocess.DEVNULL,
