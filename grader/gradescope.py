@@ -95,6 +95,10 @@ fi
 # run_autograder points the grader at: no submission compiles it again (~0.5 s each quiet,
 # seconds under load). Root-owned, 0755/0644: the kernel's uid reads it and cannot change it.
 DAY4_MODEL_CACHE="$PWD/@MODEL_CACHE@" MPLBACKEND=Agg .venv/bin/python -m grader.gradescope warm
+# The course runtime and the grader compiled into the image: every grading is a fresh container,
+# and a kernel (a fresh uid that writes no bytecode) would compile what it imports of day4 from
+# source every time. The caches inherit their folders' modes (grader/: root only).
+.venv/bin/python -m compileall -q day4 grader >/dev/null
 .venv/bin/python -c "import grader, day4, mujoco; print('autograder ready: grader', grader.__version__, '· mujoco', mujoco.__version__)"
 """.replace("@MODEL_CACHE@", MODEL_CACHE)
 
