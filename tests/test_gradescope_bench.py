@@ -54,3 +54,51 @@ def test_results_json_gives_duration_tier_and_marks(bench):
     assert bench.graded_in(res)[2] is False
     assert bench.graded_in({}) == (None, None, False)
     assert bench.median_difference([3.0, 1.0, 2.0], [1.5]) == 0.5 and bench.median_difference([], [1.0]) is None
+
+
+def test_the_tier_difference_is_paired_by_round(bench):
+    # round 2 ran on a slower machine for both kinds: the pairs cancel it, medians would not
+    container, none = [5.0, 9.0, 5.1], [4.95, 8.9, 5.05]
+    med, lo, hi = bench.paired_difference(container, none)
+    assert abs(med - 0.05) < 1e-9 and abs(lo - 0.05) < 1e-9 and abs(hi - 0.1) < 1e-9
+    assert bench.paired_difference([], [1.0]) is None
+    assert bench.median_coverage(5) == 1 - 2 / 32 and bench.median_coverage(1) == 0.0
+
+
+def test_phase_medians_come_from_results_timings(bench):
+    res = {"extra_data": {"notebooks": [{"timings": {"kernel_start": 1.0, "cells": 2.0, "x": "n/a"}}]}}
+    assert bench.timings_of(res) == {"kernel_start": 1.0, "cells": 2.0}
+    runs = [{"timings": {"kernel_start": 1.0}}, {"timings": {"kernel_start": 3.0, "cells": 2.0}}, {"timings": {}}]
+    assert bench.phase_medians(runs) == {"kernel_start": 2.0, "cells": 2.0}
+
+
+@pytest.mark.skipif(__import__("os").geteuid() != 0, reason="the container tier needs root")
+def test_the_tier_cost_pieces_run_a_real_sandbox_and_leave_nothing(bench):
+    # what bench/tier_cost.py times: a container sandbox around /bin/sleep, told to end like a
+    # kernel; nothing of its uid is left, its grading folder is gone (no timing asserted)
+    import tier_cost
+
+    from grader.sandbox import box
+
+    seen = []
+    real = tier_cost._sandbox
+
+    def spy(tier):
+        b, layout = real(tier)
+        seen.append((b, layout))
+        return b, layout
+
+    tier_cost._sandbox = spy
+    try:
+        for tier in ("container", "none"):
+            start, end = tier_cost.one_lifecycle(tier)
+            assert start > 0 and end > 0
+        poll, read = tier_cost.watch_round_s(rounds=2)
+        assert poll > 0 and read > 0
+    finally:
+        tier_cost._sandbox = real
+    for b, layout in seen:
+        assert not layout.root.exists()
+        if b.tier == "container":
+            assert not box.uid_processes(layout.uid)
+            assert b.current.ended is not None and b.ended()
