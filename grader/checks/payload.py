@@ -7,6 +7,12 @@ e = −K_p⁻¹ a(q) Δm plus a few per cent of model error per joint, so that o
 equation and the least-squares fit differ clearly; case 1 is the lab's own run (the end of
 the compensated 5 s run with the payload, where every joint's estimate agrees to ~1e-6 kg);
 hidden cases draw the pose, the gains, the mass and the offset the way case 0 is built.
+
+At Q_HOME the hand's z axis points straight down: the payload's weight then acts along the
+line of the offset, so its joint torques do not depend on the offset, and case 0 cannot tell
+an ignored offset from a used one. The lab's run (case 1: its sag tilts the hand, and the
+offset moves its torques by 0.4 %) and the hidden poses (15–26 %) do: a fit at the hand's
+origin fails there as ``payload_point_origin``.
 """
 from __future__ import annotations
 
