@@ -187,8 +187,10 @@ def plot_tracking_error(
                 lm.set_gid(f"j{j + 1}_{tag}_mrad")
             az.plot(t[zoom], 1e3 * (e[zoom] - e[k0]), lw=1.6, **style)
         ax.axhline(FLOOR, color=GREY, ls=":", lw=1.0)
-        ax.annotate("1e-12 rad floor: |e| at or below it (machine precision)", (t[0], FLOOR),
-                    xytext=(2, 4), textcoords="offset points", fontsize=7.5, color="0.3")
+        # short, at the right end: a compensated run leaves the floor at the push (t = 2 s),
+        # and a longer label from t = 0 was crossed by that jump
+        ax.annotate("1e-12 rad floor (machine precision)", (t[-1], FLOOR),
+                    xytext=(-2, 4), textcoords="offset points", ha="right", fontsize=7.5, color="0.3")
         if am is not None:
             # mathtext for the subscripts (plain text would show "K_p" with its underscore)
             for pred, style, what in ((sag_pred, NO_GC, r"$-K_p^{-1}\,g(q)$"),
