@@ -316,8 +316,9 @@ def main(argv: list[str] | None = None) -> int:
                 f"the tier's own work: start {own['start_s']:+.3f} s, end {own['end_s']:+.3f} s, "
                 f"watch {own['watch_s']:+.3f} s ({own['rounds']} pairs; bench/tier_cost.py); whole gradings, "
                 + "graded: " + ", ".join(f"{k} {statistics.median(v):.2f} s" for k, v in d.items() if v)
-                + (f"; paired differences {cn[1]:+.2f} … {cn[2]:+.2f} s over {len(d['none'])} rounds (their "
-                   f"range holds the true median with {100 * median_coverage(len(d['none'])):.0f} % confidence)"
+                + (f"; container − none paired by round: median {cn[0]:+.2f} s, range {cn[1]:+.2f} … {cn[2]:+.2f} s "
+                   f"over {len(d['none'])} rounds (the range "
+                   f"holds the true median with {100 * median_coverage(len(d['none'])):.0f} % confidence)"
                    if cn else "")
                 + (f"; full − none {fn[0]:+.3f} s" if fn is not None else "")
                 + "".join(f"; {ph} {parts['container'][ph]:.2f} vs {parts['none'][ph]:.2f} s"
