@@ -123,6 +123,14 @@ class SandboxUnavailable(KernelStartError):
 class _CappedClient(AsyncKernelClient):
     """A kernel client whose sockets drop any message over the cap *before* it is decoded."""
 
+    def start_channels(self, shell: bool = True, iopub: bool = True, stdin: bool = True,
+                       hb: bool = True, control: bool = True) -> None:
+        # No heartbeat thread. Liveness is the kernel manager's (the process, through
+        # is_alive), never the heartbeat; and a heartbeat thread whose kernel died while it
+        # was sending its ping waits for that send for ever, so stop_channels(), which joins
+        # it, never returned: a kernel that died mid-run hung the grader before its restart.
+        super().start_channels(shell=shell, iopub=iopub, stdin=stdin, hb=False, control=control)
+
     @default("context")
     def _capped_context(self) -> zmq.asyncio.Context:
         ctx = zmq.asyncio.Context()

@@ -162,3 +162,19 @@ def test_secret_file_changes_the_hidden_cases(tmp_path, monkeypatch):
     (tmp_path / "short").write_text("abc")
     with pytest.raises(ValueError):
         gradescope.use_secret(tmp_path / "short")
+
+
+def test_the_grader_starts_no_heartbeat_thread(monkeypatch):
+    """Liveness is the kernel manager's; a heartbeat thread whose kernel died while it sent its
+    ping waited for that send for ever, and stop_channels() (which joins it) hung the grader
+    before a restart (seen on a notebook that killed its own kernel)."""
+    from jupyter_client.channels import HBChannel
+
+    from grader.grade import grade_notebook
+
+    started = []
+    real = HBChannel.start
+    monkeypatch.setattr(HBChannel, "start", lambda self: (started.append(self), real(self)))
+    r = grade_notebook(RELEASE, "student")
+    assert r.grader_error is None, r.errors
+    assert started == []
